@@ -3,7 +3,15 @@
 //! [`dataset`] loads posed images: 7-Scenes (DSLAM poses or the SfM pseudo ground truth),
 //! Cambridge Landmarks, and the built-in procedural scene ([`dataset::procedural`]), which is
 //! written in the 7-Scenes layout and doubles as the project's test and default scene.
-//! [`cli`] holds one module per `synth` subcommand.
+//! [`perturb`], [`maps`], [`render`] and [`shard`] turn a fitted splat model into the
+//! trainer's input: perturbed novel views with ground-truth ray and point maps in WebDataset
+//! shards. [`cli`] holds one module per `synth` subcommand.
 pub mod cli;
 pub mod dataset;
 pub mod init;
+pub mod maps;
+pub mod perturb;
+pub mod render;
+pub mod shard;
+pub mod plots;
+pub mod poses;

@@ -1,1 +1,17 @@
-//! GRLoc training and evaluation.
+//! GRLoc in burn: the dual-branch network ([`model`]), the differentiable Kabsch solvers
+//! ([`solver`]), the paper's losses ([`loss`]), shards to batches ([`data`]), training
+//! ([`train`]) and evaluation ([`eval`]). The `trainer` binary wraps `fit`, `eval` and `bench`.
+pub mod ablate;
+pub mod backend;
+pub mod bench;
+pub mod data;
+pub mod eval;
+pub mod loss;
+pub mod model;
+pub mod solver;
+pub mod train;
+
+/// Writes `bytes` to `path` atomically (temporary file, fsync, rename).
+pub(crate) fn write_file(path: &std::path::Path, bytes: &[u8]) -> anyhow::Result<()> {
+    splat::output::write_atomic(path, |tmp| Ok(std::fs::write(tmp, bytes)?))
+}

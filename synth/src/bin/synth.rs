@@ -28,6 +28,13 @@ enum Command {
     Cameras(cli::cameras::Args),
     /// Fit a 3DGS model (3DGS-MCMC on wgpu) to the training frames; resumes from its checkpoint.
     Fit(cli::fit::Args),
+    /// Render the real frames and perturbed novel views (RGB, depth, ray and point maps) into
+    /// WebDataset shards; resumes, and can be split over machines (--shard-index/--num-shards).
+    Render(cli::render::Args),
+    /// Merge the part manifests of a split render into manifest.json and verify every shard.
+    Manifest(cli::manifest::Args),
+    /// Views per second of `synth render`, rendering and writing timed separately.
+    BenchRender(cli::bench_render::Args),
 }
 
 fn main() -> ExitCode {
@@ -38,6 +45,9 @@ fn main() -> ExitCode {
         Command::Init(a) => cli::init::run(a),
         Command::Cameras(a) => cli::cameras::run(a),
         Command::Fit(a) => cli::fit::run(a),
+        Command::Render(a) => cli::render::run(a),
+        Command::Manifest(a) => cli::manifest::run(a),
+        Command::BenchRender(a) => cli::bench_render::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

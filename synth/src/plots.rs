@@ -1,0 +1,286 @@
+//! PNG charts with `plotters` (bitmap backend only): error CDFs for pose estimates and line
+//! charts for training curves.
+//!
+//! Text goes through plotters' pure-Rust `ab_glyph` font path, so the crate builds without
+//! fontconfig or freetype. The font file is looked up at run time: `$GRLOC_FONT` if set, else the
+//! first of [`FONT_CANDIDATES`] that exists. Without any font the charts are drawn without text
+//! (axes, grid and lines only) and a warning is printed once. Every PNG is written atomically
+//! (`splat::output::write_png`).
+
+use std::path::Path;
+use std::sync::OnceLock;
+
+use anyhow::{bail, Context, Result};
+use plotters::prelude::*;
+
+/// Environment variable naming a TTF/OTF file for chart text.
+pub const FONT_ENV: &str = "GRLOC_FONT";
+/// Font files tried in order when `$GRLOC_FONT` is unset (Debian/Ubuntu, Fedora, Arch, macOS,
+/// Windows).
+pub const FONT_CANDIDATES: &[&str] = &[
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu-sans-fonts/DejaVuSans.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
+    "/usr/share/fonts/liberation-sans/LiberationSans-Regular.ttf",
+    "/System/Library/Fonts/Supplemental/Arial.ttf",
+    "/Library/Fonts/Arial.ttf",
+    "C:\\Windows\\Fonts\\arial.ttf",
+];
+/// Size of an error-CDF PNG (two panels side by side).
+pub const CDF_SIZE: (u32, u32) = (1200, 500);
+/// Size of a line-chart PNG.
+pub const LINE_SIZE: (u32, u32) = (900, 540);
+
+/// Registers a font under "sans-serif" once; `true` when chart text can be drawn.
+pub fn font_available() -> bool {
+    static FONT: OnceLock<bool> = OnceLock::new();
+    *FONT.get_or_init(|| {
+        let env = std::env::var(FONT_ENV).ok();
+        let candidates = env.iter().map(String::as_str).chain(FONT_CANDIDATES.iter().copied());
+        for path in candidates {
+            if let Ok(bytes) = std::fs::read(path) {
+                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok() {
+                    return true;
+                }
+            }
+        }
+        eprintln!("warning: no font file found (set {FONT_ENV}); charts are drawn without text");
+        false
+    })
+}
+
+/// Line colours, cycled.
+const PALETTE: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(23, 190, 207),
+];
+
+fn colour(i: usize) -> RGBColor {
+    PALETTE[i % PALETTE.len()]
+}
+
+fn plot_err<E: std::error::Error + Send + Sync>(e: DrawingAreaErrorKind<E>) -> anyhow::Error {
+    anyhow::anyhow!("drawing the chart: {e}")
+}
+
+/// The empirical CDF of `values` as (value, fraction <= value) steps, starting at (0, 0).
+pub fn cdf_points(values: &[f64]) -> Vec<(f64, f64)> {
+    let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+    v.sort_by(f64::total_cmp);
+    let n = v.len().max(1) as f64;
+    let mut out = vec![(0.0, 0.0)];
+    for (i, x) in v.iter().enumerate() {
+        out.push((*x, i as f64 / n));
+        out.push((*x, (i + 1) as f64 / n));
+    }
+    out
+}
+
+/// Error at the `q` quantile (for the x range of a CDF panel).
+fn quantile(values: &[f64], q: f64) -> f64 {
+    let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+fn draw_cdf_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    x_label: &str,
+    curves: &[(&str, Vec<f64>)],
+    text: bool,
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    // x range: the 95th percentile of the worst curve (a few outliers would squash the rest).
+    let x_max = curves.iter().map(|(_, v)| quantile(v, 0.95)).fold(0.0f64, f64::max);
+    let x_max = if x_max > 0.0 { x_max * 1.1 } else { 1.0 };
+    let mut builder = ChartBuilder::on(area);
+    builder.margin(15);
+    if text {
+        builder.x_label_area_size(40).y_label_area_size(50);
+    }
+    let mut chart = builder.build_cartesian_2d(0.0..x_max, 0.0..1.0).map_err(plot_err)?;
+    let mut mesh = chart.configure_mesh();
+    if text {
+        mesh.x_desc(x_label).y_desc("fraction of frames");
+    } else {
+        mesh.x_labels(0).y_labels(0);
+    }
+    mesh.draw().map_err(plot_err)?;
+    for (i, (name, values)) in curves.iter().enumerate() {
+        let c = colour(i);
+        let points: Vec<(f64, f64)> = cdf_points(values).into_iter().map(|(x, y)| (x.min(x_max), y)).collect();
+        let series = chart.draw_series(LineSeries::new(points, c.stroke_width(2))).map_err(plot_err)?;
+        if text {
+            let name = name.to_string();
+            series.label(name).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+        }
+    }
+    if text && !curves.is_empty() {
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(plot_err)?;
+    }
+    Ok(())
+}
+
+fn save(path: &Path, buf: Vec<u8>, (w, h): (u32, u32)) -> Result<()> {
+    let img = image::RgbImage::from_raw(w, h, buf).context("chart buffer size")?;
+    splat::output::write_png(path, &img)
+}
+
+/// Two panels side by side: the CDF of the translation error (cm) and of the rotation error
+/// (deg), one line per curve; `curves` holds `(name, [(t_cm, r_deg)])`.
+pub fn error_cdf_png(path: &Path, title: &str, curves: &[(&str, Vec<(f64, f64)>)]) -> Result<()> {
+    let text = font_available();
+    let (w, h) = CDF_SIZE;
+    let mut buf = vec![0u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(plot_err)?;
+        let body = if text { root.titled(title, ("sans-serif", 24)).map_err(plot_err)? } else { root.clone() };
+        let panels = body.split_evenly((1, 2));
+        let t: Vec<(&str, Vec<f64>)> = curves.iter().map(|(n, e)| (*n, e.iter().map(|x| x.0).collect())).collect();
+        let r: Vec<(&str, Vec<f64>)> = curves.iter().map(|(n, e)| (*n, e.iter().map(|x| x.1).collect())).collect();
+        draw_cdf_panel(&panels[0], "translation error (cm)", &t, text)?;
+        draw_cdf_panel(&panels[1], "rotation error (deg)", &r, text)?;
+        root.present().map_err(plot_err)?;
+    }
+    save(path, buf, (w, h))
+}
+
+/// A line chart of `series` (`(name, [(x, y)])`), e.g. loss against step; `log_y` plots y on a
+/// log scale (non-positive values are dropped there).
+pub fn line_chart_png(path: &Path, title: &str, y_label: &str, series: &[(&str, Vec<(f64, f64)>)], log_y: bool) -> Result<()> {
+    let text = font_available();
+    let keep = |p: &&(f64, f64)| p.0.is_finite() && p.1.is_finite() && (!log_y || p.1 > 0.0);
+    let all: Vec<(f64, f64)> = series.iter().flat_map(|(_, s)| s.iter().filter(keep).copied()).collect();
+    if all.is_empty() {
+        bail!("{}: no finite points to plot", path.display());
+    }
+    let (mut x0, mut x1) = all.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.0), b.max(p.0)));
+    let (mut y0, mut y1) = all.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.1), b.max(p.1)));
+    if x1 <= x0 {
+        x0 -= 0.5;
+        x1 += 0.5;
+    }
+    if log_y {
+        if y1 <= y0 {
+            y0 /= 2.0;
+            y1 *= 2.0;
+        }
+    } else {
+        let pad = if y1 > y0 { 0.05 * (y1 - y0) } else { 0.5 };
+        y0 -= pad;
+        y1 += pad;
+    }
+    let (w, h) = LINE_SIZE;
+    let mut buf = vec![0u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(plot_err)?;
+        let mut builder = ChartBuilder::on(&root);
+        builder.margin(15);
+        if text {
+            builder.caption(title, ("sans-serif", 24)).x_label_area_size(40).y_label_area_size(70);
+        }
+        macro_rules! finish {
+            ($chart:expr) => {{
+                let mut chart = $chart;
+                let mut mesh = chart.configure_mesh();
+                if text {
+                    mesh.x_desc("step").y_desc(y_label);
+                } else {
+                    mesh.x_labels(0).y_labels(0);
+                }
+                mesh.draw().map_err(plot_err)?;
+                for (i, (name, s)) in series.iter().enumerate() {
+                    let c = colour(i);
+                    let pts: Vec<(f64, f64)> = s.iter().filter(keep).copied().collect();
+                    let drawn = chart.draw_series(LineSeries::new(pts, c.stroke_width(2))).map_err(plot_err)?;
+                    if text {
+                        drawn
+                            .label(name.to_string())
+                            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+                    }
+                }
+                if text {
+                    chart
+                        .configure_series_labels()
+                        .position(SeriesLabelPosition::UpperRight)
+                        .background_style(WHITE.mix(0.8))
+                        .border_style(BLACK)
+                        .draw()
+                        .map_err(plot_err)?;
+                }
+            }};
+        }
+        if log_y {
+            finish!(builder.build_cartesian_2d(x0..x1, (y0..y1).log_scale()).map_err(plot_err)?);
+        } else {
+            finish!(builder.build_cartesian_2d(x0..x1, y0..y1).map_err(plot_err)?);
+        }
+        root.present().map_err(plot_err)?;
+    }
+    save(path, buf, (w, h))
+}
+
+/// Size of a bar-chart PNG (two panels side by side).
+pub const BAR_SIZE: (u32, u32) = (1200, 500);
+
+/// Two bar panels, translation (cm) and rotation (deg), one bar per row of `rows`
+/// (`(label, t_cm, r_deg)`), e.g. an ablation table; labels are drawn under the bars.
+pub fn bar_pairs_png(path: &Path, title: &str, rows: &[(String, f64, f64)]) -> Result<()> {
+    if rows.is_empty() {
+        bail!("{}: no rows to plot", path.display());
+    }
+    let text = font_available();
+    let (w, h) = BAR_SIZE;
+    let mut buf = vec![0u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(plot_err)?;
+        let body = if text { root.titled(title, ("sans-serif", 24)).map_err(plot_err)? } else { root.clone() };
+        let panels = body.split_evenly((1, 2));
+        for (k, (panel, unit)) in panels.iter().zip(["median translation error (cm)", "median rotation error (deg)"]).enumerate() {
+            let values: Vec<f64> = rows.iter().map(|r| if k == 0 { r.1 } else { r.2 }).map(|v| if v.is_finite() { v } else { 0.0 }).collect();
+            let top = values.iter().cloned().fold(0.0f64, f64::max).max(1e-6) * 1.1;
+            let mut builder = ChartBuilder::on(panel);
+            builder.margin(15);
+            if text {
+                builder.caption(unit, ("sans-serif", 18)).x_label_area_size(40).y_label_area_size(60);
+            }
+            let mut chart = builder.build_cartesian_2d(0.0..rows.len() as f64, 0.0..top).map_err(plot_err)?;
+            let labels: Vec<String> = rows.iter().map(|r| r.0.clone()).collect();
+            let formatter = |x: &f64| labels.get(x.floor() as usize).cloned().unwrap_or_default();
+            let mut mesh = chart.configure_mesh();
+            mesh.disable_x_mesh();
+            if text {
+                mesh.x_labels(rows.len()).x_label_formatter(&formatter);
+            } else {
+                mesh.x_labels(0).y_labels(0);
+            }
+            mesh.draw().map_err(plot_err)?;
+            chart
+                .draw_series(values.iter().enumerate().map(|(i, v)| Rectangle::new([(i as f64 + 0.15, 0.0), (i as f64 + 0.85, *v)], colour(i).filled())))
+                .map_err(plot_err)?;
+        }
+        root.present().map_err(plot_err)?;
+    }
+    save(path, buf, (w, h))
+}

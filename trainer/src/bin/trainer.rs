@@ -1,0 +1,40 @@
+//! `trainer`: train the GRLoc network on `synth render`'s shards, evaluate it, measure it.
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "trainer", version, about = "GRLoc: train on shards, evaluate on a dataset split, benchmark")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Train a network on a shard directory; resumes from OUT/checkpoint.
+    Fit(trainer::train::FitArgs),
+    /// Poses for a dataset split from a checkpoint: poses.json, table, error CDF PNG.
+    Eval(trainer::eval::EvalArgs),
+    /// The paper's ablation table on one scene: every variant trained and evaluated alike.
+    Ablate(trainer::ablate::AblateArgs),
+    /// Training-step time and batch-1 inference latency of a backbone on a backend.
+    Bench(trainer::bench::BenchArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Command::Fit(a) => trainer::train::run(a),
+        Command::Eval(a) => trainer::eval::run(a),
+        Command::Bench(a) => trainer::bench::run(a),
+        Command::Ablate(a) => trainer::ablate::run(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

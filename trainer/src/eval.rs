@@ -1,0 +1,145 @@
+//! `trainer eval`: poses for a dataset split from a checkpoint, written as DESIGN.md's
+//! poses.json (ground truth and errors filled in where known), with the result table printed
+//! and an error CDF PNG beside the poses.
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use burn::module::Module;
+use burn::tensor::Device;
+use glam::{DMat3, DMat4};
+use synth::dataset::{Dataset, DatasetArgs, LoadOptions, Split};
+use synth::poses::{PoseEntry, PosesFile};
+use synth::shard::Domain;
+
+use crate::backend::BackendKind;
+use crate::data::{self, Item, SceneNorm};
+use crate::model::{GrlocNet, NetConfig};
+use crate::solver;
+use crate::train;
+
+/// Batch size of inference.
+pub const EVAL_BATCH: usize = 8;
+
+#[derive(Clone, Debug, clap::Args)]
+pub struct EvalArgs {
+    /// `trainer fit`'s output folder (or its `checkpoint/` folder).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    #[command(flatten)]
+    pub dataset: DatasetArgs,
+    #[arg(long, value_enum, default_value = "test")]
+    pub split: SplitArg,
+    /// poses.json to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, value_enum, default_value = "flex")]
+    pub backend: BackendKind,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum SplitArg {
+    Train,
+    Test,
+}
+
+impl SplitArg {
+    fn split(&self) -> Split {
+        match self {
+            SplitArg::Train => Split::Train,
+            SplitArg::Test => Split::Test,
+        }
+    }
+}
+
+/// Resolves a fit folder or a checkpoint folder to the checkpoint folder.
+pub fn resolve_checkpoint(path: &Path) -> Result<PathBuf> {
+    if path.join(train::CHECKPOINT_JSON).is_file() {
+        return Ok(path.to_path_buf());
+    }
+    match train::checkpoint_dir(path)? {
+        Some(dir) => Ok(dir),
+        None => bail!("{}: no trainer checkpoint here (expected {} or checkpoint/{})", path.display(), train::CHECKPOINT_JSON, train::CHECKPOINT_JSON),
+    }
+}
+
+/// The frames of a split as items at the network's input size (intrinsics rescaled).
+pub fn frames_items(dataset: &Dataset, split: Split, net: &NetConfig, norm: &SceneNorm) -> Result<Vec<Item>> {
+    let frames = dataset.frames(split);
+    let mut items = Vec::with_capacity(frames.len());
+    for frame in frames {
+        let rgb = frame.load_rgb().with_context(|| format!("frame {}", frame.name))?;
+        let rgb = if (rgb.width() as usize, rgb.height() as usize) == (net.width, net.height) {
+            rgb
+        } else {
+            image::imageops::resize(&rgb, net.width as u32, net.height as u32, image::imageops::FilterType::Triangle)
+        };
+        let camera = frame.camera.resized(net.width as u32, net.height as u32);
+        items.push(data::item_from_frame(&frame.name, Domain::Real, &rgb, &camera, net.grid, norm));
+    }
+    Ok(items)
+}
+
+/// Items of `scene`'s `split` with the default load options (validation during training).
+pub fn dataset_items(scene: &str, data_root: &Path, split: Split, net: &NetConfig, norm: &SceneNorm) -> Result<Vec<Item>> {
+    let dataset = Dataset::open(scene, data_root, &LoadOptions::default())?;
+    frames_items(&dataset, split, net, norm)
+}
+
+/// Camera-to-world poses (metres) predicted for `items`.
+pub fn predict(net: &GrlocNet, items: &[Item], norm: &SceneNorm, batch: usize, device: &Device) -> Vec<DMat4> {
+    let mut out = Vec::with_capacity(items.len());
+    for chunk in items.chunks(batch.max(1)) {
+        let refs: Vec<&Item> = chunk.iter().collect();
+        let (images, targets) = data::batch(&refs, norm, device);
+        let pred = net.forward(images, 0.0);
+        let p_cam = targets.d_cam_bn3.clone().mul_scalar(1.0 / norm.scale);
+        let (r, t) = GrlocNet::pose(&pred, targets.d_cam_bn3, p_cam);
+        let rs = solver::tensor_to_mats(&r);
+        let ts = t.into_data().convert::<f32>().try_to_vec::<f32>().expect("f32");
+        for (k, r) in rs.iter().enumerate() {
+            let t = norm.from_norm(glam::DVec3::new(ts[3 * k] as f64, ts[3 * k + 1] as f64, ts[3 * k + 2] as f64));
+            out.push(pose_matrix(r, t));
+        }
+    }
+    out
+}
+
+/// The nearest rotation (the solver's output is one already; a regressed one is
+/// re-orthonormalised against f32 rounding) and the centre as a 4x4 pose.
+fn pose_matrix(r: &DMat3, t: glam::DVec3) -> DMat4 {
+    let r = solver::host::horn_rotation(r);
+    DMat4::from_cols(r.x_axis.extend(0.0), r.y_axis.extend(0.0), r.z_axis.extend(0.0), t.extend(1.0))
+}
+
+pub fn run(args: &EvalArgs) -> Result<()> {
+    let dir = resolve_checkpoint(&args.checkpoint)?;
+    let meta = train::read_meta(&dir)?;
+    let device = args.backend.device().map_err(anyhow::Error::msg)?;
+    let net = train::load_model(&dir, &meta.net, &device)?.valid();
+    let dataset = args.dataset.open()?;
+    let items = frames_items(&dataset, args.split.split(), &meta.net, &meta.norm)?;
+    if items.is_empty() {
+        bail!("{}: the {:?} split has no frames", args.dataset.scene, args.split);
+    }
+    let start = Instant::now();
+    let poses = predict(&net, &items, &meta.norm, EVAL_BATCH, &device);
+    let per_frame_ms = start.elapsed().as_secs_f64() * 1e3 / items.len() as f64;
+    let mut file = PosesFile { convention: synth::poses::CONVENTION.to_string(), poses: Vec::with_capacity(items.len()) };
+    for (item, c2w) in items.iter().zip(&poses) {
+        let mut e = PoseEntry::new(item.name.clone(), *c2w);
+        e.gt_c2w = Some(item.c2w);
+        file.poses.push(e);
+    }
+    file.fill_errors();
+    synth::poses::write_poses(&args.out, &file)?;
+    let errors = file.errors();
+    let summary = synth::poses::summarize(&errors);
+    let label = format!("{} ({})", meta.net.variant.as_str(), meta.net.backbone_name);
+    println!("{}", synth::poses::format_table(&[(label.as_str(), &summary)]));
+    println!("{} frames, {per_frame_ms:.1} ms per frame (batch {EVAL_BATCH}, {:?})", items.len(), args.backend);
+    let cdf = args.out.with_extension("cdf.png");
+    synth::plots::error_cdf_png(&cdf, &format!("{} {}", args.dataset.scene, label), &[(label.as_str(), errors)])?;
+    println!("wrote {} and {}", args.out.display(), cdf.display());
+    Ok(())
+}

@@ -1,0 +1,490 @@
+//! `trainer fit`: the paper's training (section "Training and Objective Functions").
+//!
+//! Each epoch runs the synthetic set once in shuffled batches while cycling the (smaller) real
+//! set, one real batch beside every synthetic one; both go through one forward. Loss:
+//! `w_syn L_syn + w_real L_real + w_domain (L_dom_syn + L_dom_real)` with scale-adaptive term
+//! weights, `p = 1` during warm-up and 2 after. The gradient reversal strength follows Ganin &
+//! Lempitsky's ramp `2 / (1 + exp(-10 progress)) - 1`. AdamW with a cosine learning-rate decay.
+//!
+//! Checkpoints (`OUT/checkpoint/`: model, optimizer, `checkpoint.json` with the network config,
+//! scene normalisation, loss weights and curve) are written after every epoch by building
+//! `checkpoint.tmp/` and renaming it into place, so a kill leaves the previous one whole; a
+//! rerun with the same settings resumes after the last finished epoch.
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use burn::module::Module;
+use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
+use burn::store::ModuleRecord;
+use burn::tensor::{Device, Tensor};
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+use synth::shard::Domain;
+
+use crate::backend::BackendKind;
+use crate::data::{self, Item, SceneNorm, Set};
+use crate::eval;
+use crate::loss::{self, AdaptiveWeights, LossSwitches, Targets, Term};
+use crate::model::{GrlocNet, NetConfig, Prediction, Variant};
+
+/// Defaults sized for a CPU (2 cores, the `nano` backbone).
+pub const DEFAULT_EPOCHS: usize = 30;
+pub const DEFAULT_BATCH: usize = 8;
+/// AdamW learning rate for a backbone trained from scratch.
+pub const DEFAULT_LR: f64 = 1e-3;
+/// AdamW weight decay (PyTorch's default).
+pub const DEFAULT_WEIGHT_DECAY: f32 = 0.01;
+/// Share of the epochs trained with `p = 1` before switching to `p = 2` (paper: "warm-up").
+pub const DEFAULT_WARMUP_FRACTION: f64 = 0.3;
+/// `w_domain` of the total loss.
+pub const DEFAULT_DOMAIN_WEIGHT: f32 = 0.1;
+/// The cosine schedule ends at this fraction of the initial learning rate.
+const LR_FINAL_FRACTION: f64 = 0.01;
+/// Ganin & Lempitsky's GRL ramp steepness.
+const GRL_RAMP: f64 = 10.0;
+/// Validation frames evaluated after each epoch at most.
+const MAX_VALIDATION_FRAMES: usize = 64;
+
+#[derive(Clone, Debug, clap::Args, Serialize, Deserialize)]
+pub struct FitArgs {
+    /// Shard directory written by `synth render` (manifest.json, real-*.tar, synthetic-*.tar).
+    #[arg(long)]
+    pub shards: PathBuf,
+    /// Output folder (checkpoint/, curve.png, report.json).
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, value_enum, default_value = "grloc")]
+    pub variant: Variant,
+    /// nano | tiny | base | large | vit-nano | vit-small | vit-base.
+    #[arg(long, default_value = "nano")]
+    pub backbone: String,
+    /// timm safetensors weights for the backbone (Swin-V2 only).
+    #[arg(long)]
+    pub pretrained: Option<PathBuf>,
+    #[arg(long, default_value_t = DEFAULT_EPOCHS)]
+    pub epochs: usize,
+    #[arg(long, default_value_t = DEFAULT_BATCH)]
+    pub batch_size: usize,
+    #[arg(long, default_value_t = DEFAULT_LR)]
+    pub lr: f64,
+    #[arg(long, default_value_t = DEFAULT_WEIGHT_DECAY)]
+    pub weight_decay: f32,
+    #[arg(long, default_value_t = DEFAULT_WARMUP_FRACTION)]
+    pub warmup_fraction: f64,
+    #[arg(long, default_value_t = DEFAULT_DOMAIN_WEIGHT)]
+    pub domain_weight: f32,
+    /// Train without the domain classifier (the paper's "W/o DA").
+    #[arg(long)]
+    pub no_da: bool,
+    /// Use at most this many synthetic samples (0: all).
+    #[arg(long, default_value_t = 0)]
+    pub max_synthetic: usize,
+    /// Verify shard checksums before training.
+    #[arg(long)]
+    pub verify: bool,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[arg(long, value_enum, default_value = "flex")]
+    pub backend: BackendKind,
+    /// Dataset whose test split is the validation set (optional), e.g. the scene folder.
+    #[command(flatten)]
+    pub validation: ValidationArgs,
+}
+
+#[derive(Clone, Debug, clap::Args, Serialize, Deserialize)]
+pub struct ValidationArgs {
+    /// Scene for validation after each epoch (its test split, at most 64 frames).
+    #[arg(long = "val-scene")]
+    pub scene: Option<String>,
+    #[arg(long = "val-data-root", default_value = "data")]
+    pub data_root: PathBuf,
+}
+
+/// One point of the training curve.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct CurvePoint {
+    pub epoch: usize,
+    pub step: usize,
+    pub loss: f32,
+    pub terms: Vec<(String, f32)>,
+    pub val_median_t_cm: Option<f64>,
+    pub val_median_r_deg: Option<f64>,
+    pub seconds: f64,
+}
+
+/// `checkpoint.json`: what a checkpoint needs to be evaluated or resumed.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct CheckpointMeta {
+    pub net: NetConfig,
+    pub norm: SceneNorm,
+    pub epochs_done: usize,
+    pub step: usize,
+    pub weights: AdaptiveWeights,
+    pub curve: Vec<CurvePoint>,
+    /// The settings that must match for a resume.
+    pub run_key: String,
+}
+
+pub const CHECKPOINT_JSON: &str = "checkpoint.json";
+pub const MODEL_FILE: &str = "model.bpk";
+const OPTIM_FILE: &str = "optim.bpk";
+
+/// The training state between epochs.
+struct State {
+    net: GrlocNet,
+    optim: ModuleOptimizer,
+    meta: CheckpointMeta,
+}
+
+pub fn run(args: &FitArgs) -> Result<()> {
+    let device = args.backend.train_device().map_err(anyhow::Error::msg)?;
+    let (real, synthetic, norm) = load_sets(args)?;
+    let net_config = NetConfig::new(args.variant, &args.backbone, real.grid, real.width, real.height)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", args.shards.display()))?;
+    let validation = validation_items(args, &net_config, &norm)?;
+    let mut state = resume_or_init(args, &net_config, norm, &device)?;
+    let steps_per_epoch = steps_per_epoch(&real, synthetic.as_ref(), args.batch_size);
+    let total_steps = steps_per_epoch * args.epochs;
+    let bar = progress_bar(total_steps as u64, state.meta.step as u64);
+    let start = Instant::now();
+    for epoch in state.meta.epochs_done..args.epochs {
+        let loss = train_epoch(args, &mut state, &real, synthetic.as_ref(), epoch, total_steps, &device, &bar)?;
+        let (val_t, val_r) = validate(&state, &validation, &device);
+        bar.println(format!(
+            "epoch {:>3}/{}: loss {:.4}{}",
+            epoch + 1,
+            args.epochs,
+            loss.0,
+            val_t.map(|t| format!(", validation median {t:.2} cm / {:.2} deg", val_r.unwrap_or(f64::NAN))).unwrap_or_default()
+        ));
+        state.meta.epochs_done = epoch + 1;
+        state.meta.curve.push(CurvePoint {
+            epoch: epoch + 1,
+            step: state.meta.step,
+            loss: loss.0,
+            terms: loss.1,
+            val_median_t_cm: val_t,
+            val_median_r_deg: val_r,
+            seconds: start.elapsed().as_secs_f64(),
+        });
+        state = save_checkpoint(&args.out, state)?;
+        write_curve(&args.out, &state.meta.curve)?;
+    }
+    bar.finish_and_clear();
+    println!("trained {} epochs ({} steps); checkpoint {}", state.meta.epochs_done, state.meta.step, args.out.join("checkpoint").display());
+    Ok(())
+}
+
+/// The settings a checkpoint must share with this run to be resumed.
+fn run_key(args: &FitArgs) -> String {
+    format!(
+        "{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}",
+        args.shards.display(),
+        args.variant.as_str(),
+        args.backbone,
+        args.epochs,
+        args.batch_size,
+        args.lr,
+        args.warmup_fraction,
+        args.domain_weight,
+        args.no_da,
+        args.max_synthetic,
+        args.seed
+    )
+}
+
+fn load_sets(args: &FitArgs) -> Result<(Set, Option<Set>, SceneNorm)> {
+    let real = data::load_samples(&args.shards, Domain::Real, args.verify)?;
+    if real.is_empty() {
+        bail!("{}: no real samples (the real training frames are required)", args.shards.display());
+    }
+    let mut synthetic = data::load_samples(&args.shards, Domain::Synthetic, args.verify)?;
+    if args.max_synthetic > 0 {
+        synthetic.truncate(args.max_synthetic);
+    }
+    let norm = SceneNorm::from_centres(data::shard_centres(&real).into_iter().chain(data::shard_centres(&synthetic)));
+    let real = data::make_set(&real, &norm).with_context(|| format!("real shards in {}", args.shards.display()))?;
+    let synthetic = if synthetic.is_empty() {
+        None
+    } else {
+        let set = data::make_set(&synthetic, &norm).with_context(|| format!("synthetic shards in {}", args.shards.display()))?;
+        if (set.width, set.height, set.grid) != (real.width, real.height, real.grid) {
+            bail!("{}: synthetic samples are {}x{} (grid {}), real ones {}x{} (grid {})", args.shards.display(), set.width, set.height, set.grid, real.width, real.height, real.grid);
+        }
+        Some(set)
+    };
+    Ok((real, synthetic, norm))
+}
+
+fn validation_items(args: &FitArgs, net: &NetConfig, norm: &SceneNorm) -> Result<Vec<Item>> {
+    let Some(scene) = &args.validation.scene else { return Ok(Vec::new()) };
+    let items = eval::dataset_items(scene, &args.validation.data_root, synth::dataset::Split::Test, net, norm)?;
+    let every = items.len().div_ceil(MAX_VALIDATION_FRAMES).max(1);
+    Ok(items.into_iter().step_by(every).collect())
+}
+
+fn optimizer(args: &FitArgs) -> ModuleOptimizer {
+    AdamWConfig::new().with_weight_decay(args.weight_decay).init()
+}
+
+fn resume_or_init(args: &FitArgs, net_config: &NetConfig, norm: SceneNorm, device: &Device) -> Result<State> {
+    let dir = checkpoint_dir(&args.out)?;
+    let key = run_key(args);
+    if let Some(dir) = dir {
+        let meta = read_meta(&dir)?;
+        if meta.run_key == key && meta.net == *net_config {
+            let net = load_model(&dir, &meta.net, device)?;
+            let optim = optimizer(args).load(dir.join(OPTIM_FILE)).map_err(|e| anyhow::anyhow!("{}: {e}", dir.join(OPTIM_FILE).display()))?;
+            eprintln!("resuming from {} after epoch {}", dir.display(), meta.epochs_done);
+            return Ok(State { net, optim, meta });
+        }
+        eprintln!("{}: checkpoint of a different run (settings changed): starting afresh", dir.display());
+    }
+    device.seed(args.seed);
+    let mut net = net_config.init(device);
+    if let Some(file) = &args.pretrained {
+        net = load_pretrained(net, file)?;
+    }
+    let meta = CheckpointMeta { net: net_config.clone(), norm, epochs_done: 0, step: 0, weights: AdaptiveWeights::default(), curve: Vec::new(), run_key: key };
+    Ok(State { net, optim: optimizer(args), meta })
+}
+
+/// Loads timm weights into every branch's Swin backbone.
+fn load_pretrained(mut net: GrlocNet, file: &Path) -> Result<GrlocNet> {
+    for branch in net.branches.iter_mut() {
+        let Some(swin) = branch.backbone.swin.take() else { bail!("--pretrained loads Swin-V2 weights; this backbone is a ViT") };
+        let (swin, report) = crate::model::weights::load_timm(swin, file)?;
+        eprintln!("{}: loaded {} tensors ({} unused in the file)", file.display(), report.loaded, report.unused.len());
+        branch.backbone.swin = Some(swin);
+    }
+    Ok(net)
+}
+
+fn steps_per_epoch(real: &Set, synthetic: Option<&Set>, batch: usize) -> usize {
+    synthetic.map_or(real.items.len(), |s| s.items.len()).div_ceil(batch)
+}
+
+/// Which loss groups a variant uses.
+pub fn switches(variant: Variant) -> LossSwitches {
+    LossSwitches { pose: variant != Variant::GrOnly, geometry: variant != Variant::Apr }
+}
+
+/// Loss terms of one domain's slice of a batch.
+/// `scale`: the scene normalisation's scale (canonical points are `d_cam / scale`).
+pub fn batch_terms(pred: &Prediction, tg: &Targets, grid: usize, p: u32, sw: LossSwitches, scale: f64) -> loss::Terms {
+    let mut terms = Vec::new();
+    if sw.pose {
+        let p_cam = tg.d_cam_bn3.clone().mul_scalar(1.0 / scale);
+        let (r, t) = GrlocNet::pose(pred, tg.d_cam_bn3.clone(), p_cam);
+        terms.extend(loss::pose_terms(r, t, tg, p));
+    }
+    if sw.geometry {
+        terms.extend(loss::geometry_terms(pred, tg, p));
+        terms.extend(loss::regularization_terms(pred, tg, grid, p));
+    }
+    terms
+}
+
+#[allow(clippy::too_many_arguments)]
+fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<&Set>, epoch: usize, total_steps: usize, device: &Device, bar: &ProgressBar) -> Result<(f32, Vec<(String, f32)>)> {
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(args.seed.wrapping_add(epoch as u64));
+    let mut real_order: Vec<usize> = (0..real.items.len()).collect();
+    real_order.shuffle(&mut rng);
+    let mut real_cursor = 0;
+    let main: Vec<usize> = match synthetic {
+        Some(s) => {
+            let mut o: Vec<usize> = (0..s.items.len()).collect();
+            o.shuffle(&mut rng);
+            o
+        }
+        None => real_order.clone(),
+    };
+    let p = if (epoch as f64) < args.warmup_fraction * args.epochs as f64 { 1 } else { 2 };
+    let norm = state.meta.norm;
+    let sw = switches(args.variant);
+    let (mut loss_sum, mut count) = (0.0f32, 0usize);
+    let mut last_terms = Vec::new();
+    for chunk in main.chunks(args.batch_size) {
+        let progress = state.meta.step as f64 / total_steps.max(1) as f64;
+        let lambda = (2.0 / (1.0 + (-GRL_RAMP * progress).exp()) - 1.0) as f32;
+        let lr = args.lr * (LR_FINAL_FRACTION + (1.0 - LR_FINAL_FRACTION) * 0.5 * (1.0 + (std::f64::consts::PI * progress).cos()));
+        let mut items: Vec<&Item> = Vec::with_capacity(2 * chunk.len());
+        let n_main = chunk.len();
+        match synthetic {
+            Some(s) => {
+                items.extend(chunk.iter().map(|&i| &s.items[i]));
+                for _ in 0..n_main {
+                    if real_cursor == real_order.len() {
+                        real_order.shuffle(&mut rng);
+                        real_cursor = 0;
+                    }
+                    items.push(&real.items[real_order[real_cursor]]);
+                    real_cursor += 1;
+                }
+            }
+            None => items.extend(chunk.iter().map(|&i| &real.items[i])),
+        }
+        let (images, targets) = data::batch(&items, &norm, device);
+        let pred = state.net.forward(images, lambda);
+        let (total, logged) = step_loss(&mut state.meta.weights, &pred, &targets, &items, real.grid, p, sw, norm.scale, args)?;
+        let value = loss::scalar(&total);
+        if !value.is_finite() {
+            bail!("epoch {}: the loss became {value} at step {}", epoch + 1, state.meta.step);
+        }
+        let grads = GradientsParams::from_grads(total.backward(), &state.net);
+        state.net = state.optim.step(lr, state.net.clone(), grads);
+        state.meta.step += 1;
+        loss_sum += value;
+        count += 1;
+        last_terms = logged;
+        bar.set_message(format!("epoch {} loss {value:.4} p={p}", epoch + 1));
+        bar.inc(1);
+    }
+    Ok((loss_sum / count.max(1) as f32, last_terms))
+}
+
+/// Total loss of a mixed batch: per-domain terms (adaptive weights), then the domain BCE.
+#[allow(clippy::too_many_arguments)]
+fn step_loss(weights: &mut AdaptiveWeights, pred: &Prediction, tg: &Targets, items: &[&Item], grid: usize, p: u32, sw: LossSwitches, scale: f64, args: &FitArgs) -> Result<(Tensor<1>, Vec<(String, f32)>)> {
+    let mut terms = Vec::new();
+    let mut domain_terms = Vec::new();
+    for domain in [Domain::Synthetic, Domain::Real] {
+        let idx: Vec<usize> = items.iter().enumerate().filter(|(_, it)| it.domain == domain).map(|(i, _)| i).collect();
+        let Some(&start) = idx.first() else { continue };
+        let len = idx.len();
+        debug_assert!(idx.iter().enumerate().all(|(k, &i)| i == start + k), "domains are contiguous in a batch");
+        let sub_pred = slice_prediction(pred, start, len);
+        let sub_tg = slice_targets(tg, start, len);
+        terms.extend(batch_terms(&sub_pred, &sub_tg, grid, p, sw, scale));
+        if !args.no_da {
+            let label = if domain == Domain::Real { 1.0 } else { 0.0 };
+            domain_terms.push(loss::domain_bce(&sub_pred.domain_logits, label));
+        }
+    }
+    if !domain_terms.is_empty() && items.iter().any(|i| i.domain == Domain::Synthetic) {
+        let d = domain_terms.into_iter().reduce(|a, b| a + b).expect("non-empty");
+        terms.push((Term::Domain, d.mul_scalar(args.domain_weight)));
+    }
+    let (total, logged) = weights.combine(terms);
+    Ok((total, logged.into_iter().map(|(t, v)| (t.name().to_string(), v)).collect()))
+}
+
+fn slice_prediction(pred: &Prediction, start: usize, len: usize) -> Prediction {
+    Prediction {
+        rays: pred.rays.as_ref().map(|t| t.clone().narrow(0, start, len)),
+        points: pred.points.as_ref().map(|t| t.clone().narrow(0, start, len)),
+        t_direct: pred.t_direct.as_ref().map(|t| t.clone().narrow(0, start, len)),
+        r_direct: pred.r_direct.as_ref().map(|t| t.clone().narrow(0, start, len)),
+        domain_logits: pred.domain_logits.iter().map(|t| t.clone().narrow(0, start, len)).collect(),
+    }
+}
+
+fn slice_targets(tg: &Targets, start: usize, len: usize) -> Targets {
+    Targets {
+        rays_bn3: tg.rays_bn3.clone().narrow(0, start, len),
+        points_bn3: tg.points_bn3.clone().narrow(0, start, len),
+        d_cam_bn3: tg.d_cam_bn3.clone().narrow(0, start, len),
+        r_b33: tg.r_b33.clone().narrow(0, start, len),
+        t_b3: tg.t_b3.clone().narrow(0, start, len),
+    }
+}
+
+fn validate(state: &State, items: &[Item], device: &Device) -> (Option<f64>, Option<f64>) {
+    if items.is_empty() {
+        return (None, None);
+    }
+    let net = state.net.valid();
+    let poses = eval::predict(&net, items, &state.meta.norm, DEFAULT_BATCH, &device.clone().without_autodiff());
+    let errors: Vec<(f64, f64)> = items.iter().zip(&poses).map(|(it, est)| synth::poses::pose_error(est, &it.c2w)).collect();
+    let s = synth::poses::summarize(&errors);
+    (Some(s.median_t_cm), Some(s.median_r_deg))
+}
+
+fn progress_bar(total: u64, done: u64) -> ProgressBar {
+    let bar = ProgressBar::new(total);
+    bar.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} steps {per_sec} eta {eta} {msg}").expect("valid template"));
+    bar.set_position(done);
+    if !console_is_tty() {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    bar
+}
+
+fn console_is_tty() -> bool {
+    use std::io::IsTerminal;
+    std::io::stderr().is_terminal()
+}
+
+/// `OUT/checkpoint`, or the previous one when a save was interrupted between its renames.
+pub fn checkpoint_dir(out: &Path) -> Result<Option<PathBuf>> {
+    for name in ["checkpoint", "checkpoint.old"] {
+        let dir = out.join(name);
+        if dir.join(CHECKPOINT_JSON).is_file() {
+            return Ok(Some(dir));
+        }
+    }
+    Ok(None)
+}
+
+pub fn read_meta(dir: &Path) -> Result<CheckpointMeta> {
+    let file = dir.join(CHECKPOINT_JSON);
+    let text = std::fs::read_to_string(&file).with_context(|| format!("{}: cannot read", file.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not a trainer checkpoint", file.display()))
+}
+
+pub fn load_model(dir: &Path, net: &NetConfig, device: &Device) -> Result<GrlocNet> {
+    let file = dir.join(MODEL_FILE);
+    let record = ModuleRecord::load(&file).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
+    net.init(device).try_load_record(record).map_err(|e| anyhow::anyhow!("{}: does not fit the network of {}: {e}", file.display(), dir.join(CHECKPOINT_JSON).display()))
+}
+
+fn save_checkpoint(out: &Path, state: State) -> Result<State> {
+    let tmp = out.join("checkpoint.tmp");
+    let dir = out.join("checkpoint");
+    let old = out.join("checkpoint.old");
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).with_context(|| format!("removing {}", tmp.display()))?;
+    }
+    std::fs::create_dir_all(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    state.optim.save(tmp.join(OPTIM_FILE)).map_err(|e| anyhow::anyhow!("{}: {e}", tmp.join(OPTIM_FILE).display()))?;
+    let State { net, optim, meta } = state;
+    net.clone().into_record().save(tmp.join(MODEL_FILE)).map_err(|e| anyhow::anyhow!("{}: {e}", tmp.join(MODEL_FILE).display()))?;
+    crate::write_file(&tmp.join(CHECKPOINT_JSON), serde_json::to_string_pretty(&meta)?.as_bytes())?;
+    sync_dir(&tmp);
+    if dir.exists() {
+        if old.exists() {
+            std::fs::remove_dir_all(&old)?;
+        }
+        std::fs::rename(&dir, &old)?;
+    }
+    std::fs::rename(&tmp, &dir)?;
+    if old.exists() {
+        std::fs::remove_dir_all(&old)?;
+    }
+    Ok(State { net, optim, meta })
+}
+
+fn sync_dir(dir: &Path) {
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        for e in entries.flatten() {
+            if let Ok(f) = std::fs::File::open(e.path()) {
+                let _ = f.sync_all();
+            }
+        }
+    }
+}
+
+fn write_curve(out: &Path, curve: &[CurvePoint]) -> Result<()> {
+    let loss: Vec<(f64, f64)> = curve.iter().map(|c| (c.epoch as f64, c.loss as f64)).collect();
+    let mut series = vec![("training loss", loss)];
+    let val: Vec<(f64, f64)> = curve.iter().filter_map(|c| c.val_median_t_cm.map(|t| (c.epoch as f64, t))).collect();
+    if !val.is_empty() {
+        series.push(("validation median cm", val));
+    }
+    synth::plots::line_chart_png(&out.join("curve.png"), "trainer fit", "loss / cm", &series, true)?;
+    crate::write_file(&out.join("curve.json"), serde_json::to_string_pretty(curve)?.as_bytes())?;
+    Ok(())
+}

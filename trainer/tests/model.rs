@@ -1,0 +1,246 @@
+//! The network's parts: gradient reversal, the Swin-V2 window geometry, forward shapes of every
+//! variant, and timm weights arriving in the right tensors from a hand-built safetensors file.
+use std::io::Write;
+
+use burn::tensor::{Device, Distribution, Tensor};
+use trainer::model::grloc::grad_reverse;
+use trainer::model::swin_v2::{relative_tables, WindowGeometry};
+use trainer::model::{weights, NetConfig, Variant};
+
+fn host(t: Tensor<2>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap()
+}
+
+#[test]
+fn gradient_reversal_is_identity_forward_and_negates_the_gradient() {
+    let device = Device::flex().autodiff();
+    let x = Tensor::<2>::random([3, 4], Distribution::Uniform(-1.0, 1.0), &device).require_grad();
+    let w = Tensor::<2>::random([3, 4], Distribution::Uniform(-1.0, 1.0), &device);
+    let lambda = 0.7;
+    let y = grad_reverse(x.clone(), lambda);
+    assert_eq!(host(y.clone()), host(x.clone()), "forward must be the identity");
+    let grads = (y * w.clone()).sum().backward();
+    let g = host(x.grad(&grads).unwrap());
+    let expected: Vec<f32> = host(w.without_autodiff()).iter().map(|v| -lambda * v).collect();
+    for (a, b) in g.iter().zip(&expected) {
+        assert!((a - b).abs() < 1e-6, "{a} vs {b}");
+    }
+}
+
+#[test]
+fn window_masks_separate_shift_regions_and_padding() {
+    // 6x6 tokens, window 4 -> padded to 8x8, shift 2.
+    let g = WindowGeometry::new(6, 6, 4);
+    assert_eq!((g.window, g.shift, g.hp, g.wp), (4, 2, 8, 8));
+    let plain = g.mask_host(0);
+    let n = 16;
+    // Window 0 (rows 0-3, cols 0-3) has no padding: nothing masked.
+    assert!(plain[..n * n].iter().all(|v| *v == 0.0));
+    // Window 3 (rows 4-7, cols 4-7): tokens with row or col >= 6 are padding keys.
+    let w3 = &plain[3 * n * n..4 * n * n];
+    for a in 0..n {
+        for b in 0..n {
+            let (r, c) = (4 + b / 4, 4 + b % 4);
+            let masked = r >= 6 || c >= 6;
+            assert_eq!(w3[a * n + b] != 0.0, masked, "key ({r},{c})");
+        }
+    }
+    // Shifted: in the rolled frame, row i comes from (i + 2) % 8; rows 6,7 come from 0,1 (wrapped).
+    let shifted = g.mask_host(2);
+    let w0 = &shifted[..n * n];
+    // In window 0 of the rolled frame nothing wraps (rows 0-3 from 2-5) and nothing is padding.
+    assert!(w0.iter().all(|v| *v == 0.0));
+    // Bottom-right window: rows/cols 4,5 -> from 6,7 (padding), rows/cols 6,7 -> from 0,1.
+    let w3 = &shifted[3 * n * n..4 * n * n];
+    let token = |k: usize| (4 + k / 4, 4 + k % 4);
+    let region = |i: usize| if i < 4 { 0 } else if i < 6 { 1 } else { 2 };
+    for a in 0..n {
+        for b in 0..n {
+            let ((ra, ca), (rb, cb)) = (token(a), token(b));
+            let pad_b = (rb + 2) % 8 >= 6 || (cb + 2) % 8 >= 6;
+            let same = region(ra) == region(rb) && region(ca) == region(cb);
+            assert_eq!(w3[a * n + b] != 0.0, pad_b || !same, "query {a} key {b}");
+        }
+    }
+}
+
+#[test]
+fn relative_position_tables_match_timm_at_the_corners() {
+    let (table, index) = relative_tables(4);
+    assert_eq!(table.len(), 7 * 7 * 2);
+    // Offset (-3, -3) -> -8 after scaling -> -log2(9)/log2(8).
+    let corner = -(9f64.log2() / 8f64.log2()) as f32;
+    assert!((table[0] - corner).abs() < 1e-6 && (table[1] - corner).abs() < 1e-6);
+    // Centre offset (0, 0) at index 3*7+3.
+    assert_eq!((table[2 * 24], table[2 * 24 + 1]), (0.0, 0.0));
+    // Token 0 with itself -> centre entry; token 0 with token 15 (3,3) -> offset (-3,-3) -> 0.
+    assert_eq!(index[0], 24);
+    assert_eq!(index[15], 0);
+}
+
+#[test]
+fn every_variant_predicts_what_it_needs_at_the_right_shapes() {
+    let device = Device::flex();
+    for variant in Variant::all() {
+        for backbone in ["nano", "vit-nano"] {
+            let net = NetConfig::new(variant, backbone, 4, 64, 64).unwrap().init(&device);
+            let image = Tensor::<4>::random([2, 3, 64, 64], Distribution::Normal(0.0, 1.0), &device);
+            let pred = net.forward(image, 0.1);
+            let expect_rays = matches!(variant, Variant::Grloc | Variant::GrOnly | Variant::NoPoint | Variant::Shared);
+            let expect_points = matches!(variant, Variant::Grloc | Variant::GrOnly | Variant::NoRay | Variant::Shared);
+            assert_eq!(pred.rays.is_some(), expect_rays, "{variant:?} {backbone}");
+            assert_eq!(pred.points.is_some(), expect_points, "{variant:?} {backbone}");
+            if let Some(r) = &pred.rays {
+                assert_eq!(r.dims(), [2, 16, 3]);
+                let norms = r.clone().powf_scalar(2.0).sum_dim(2).into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+                assert!(norms.iter().all(|n| (n - 1.0).abs() < 1e-4), "rays are unit");
+            }
+            let branches = if matches!(variant, Variant::Grloc | Variant::GrOnly) { 2 } else { 1 };
+            assert_eq!(pred.domain_logits.len(), branches);
+            let d_cam = Tensor::<3>::random([2, 16, 3], Distribution::Uniform(-1.0, 1.0), &device);
+            let (r, t) = trainer::model::GrlocNet::pose(&pred, d_cam.clone(), d_cam);
+            assert_eq!((r.dims(), t.dims()), ([2, 3, 3], [2, 3]));
+        }
+    }
+}
+
+#[test]
+fn image_sizes_the_backbone_cannot_take_are_refused_by_name() {
+    let err = NetConfig::new(Variant::Grloc, "nano", 16, 250, 192).unwrap_err();
+    assert!(err.contains("250x192") && err.contains("multiples of 32"), "{err}");
+    assert!(NetConfig::new(Variant::Grloc, "huge", 16, 256, 192).unwrap_err().contains("unknown backbone"));
+}
+
+/// timm's state-dict keys and shapes of the `nano` Swin-V2 (embed 32, depths 1,1,2,1, heads
+/// 1,2,4,8), written out by hand from timm's `swin_transformer_v2.py`, not from our module.
+fn timm_nano_tensors() -> Vec<(String, Vec<usize>)> {
+    let mut t = vec![
+        ("patch_embed.proj.weight".to_string(), vec![32, 3, 4, 4]),
+        ("patch_embed.proj.bias".into(), vec![32]),
+        ("patch_embed.norm.weight".into(), vec![32]),
+        ("patch_embed.norm.bias".into(), vec![32]),
+    ];
+    let (depths, heads) = ([1, 1, 2, 1], [1, 2, 4, 8]);
+    for i in 0..4 {
+        let c = 32usize << i;
+        if i > 0 {
+            t.push((format!("layers.{i}.downsample.reduction.weight"), vec![c, 2 * c]));
+            t.push((format!("layers.{i}.downsample.norm.weight"), vec![c]));
+            t.push((format!("layers.{i}.downsample.norm.bias"), vec![c]));
+        }
+        for j in 0..depths[i] {
+            let p = format!("layers.{i}.blocks.{j}");
+            for (name, shape) in [
+                ("attn.logit_scale", vec![heads[i], 1, 1]),
+                ("attn.q_bias", vec![c]),
+                ("attn.v_bias", vec![c]),
+                ("attn.cpb_mlp.0.weight", vec![512, 2]),
+                ("attn.cpb_mlp.0.bias", vec![512]),
+                ("attn.cpb_mlp.2.weight", vec![heads[i], 512]),
+                ("attn.qkv.weight", vec![3 * c, c]),
+                ("attn.proj.weight", vec![c, c]),
+                ("attn.proj.bias", vec![c]),
+                ("norm1.weight", vec![c]),
+                ("norm1.bias", vec![c]),
+                ("mlp.fc1.weight", vec![4 * c, c]),
+                ("mlp.fc1.bias", vec![4 * c]),
+                ("mlp.fc2.weight", vec![c, 4 * c]),
+                ("mlp.fc2.bias", vec![c]),
+                ("norm2.weight", vec![c]),
+                ("norm2.bias", vec![c]),
+            ] {
+                t.push((format!("{p}.{name}"), shape));
+            }
+        }
+    }
+    t.push(("norm.weight".into(), vec![256]));
+    t.push(("norm.bias".into(), vec![256]));
+    t.push(("head.fc.weight".into(), vec![1000, 256])); // classifier: present in timm files, unused
+    t
+}
+
+/// Value of element `k` of tensor `name` in the hand-built file.
+fn value(name: &str, k: usize) -> f32 {
+    let h = name.bytes().fold(7u32, |a, b| a.wrapping_mul(31).wrapping_add(b as u32));
+    ((h % 1000) as f32) * 1e-3 + (k % 97) as f32 * 1e-4
+}
+
+/// The safetensors layout written by hand: u64 LE header size, JSON header, raw LE data.
+fn write_safetensors(path: &std::path::Path, tensors: &[(String, Vec<usize>)], skip: Option<&str>, bad_shape: Option<&str>) {
+    let mut header = String::from("{");
+    let mut data = Vec::new();
+    let mut first = true;
+    for (name, shape) in tensors {
+        if Some(name.as_str()) == skip {
+            continue;
+        }
+        let mut shape = shape.clone();
+        if Some(name.as_str()) == bad_shape {
+            shape[0] += 1;
+        }
+        let count: usize = shape.iter().product();
+        let start = data.len();
+        for k in 0..count {
+            data.extend_from_slice(&value(name, k).to_le_bytes());
+        }
+        if !first {
+            header.push(',');
+        }
+        first = false;
+        header.push_str(&format!("\"{name}\":{{\"dtype\":\"F32\",\"shape\":{shape:?},\"data_offsets\":[{start},{}]}}", data.len()));
+    }
+    header.push('}');
+    let mut f = std::fs::File::create(path).unwrap();
+    f.write_all(&(header.len() as u64).to_le_bytes()).unwrap();
+    f.write_all(header.as_bytes()).unwrap();
+    f.write_all(&data).unwrap();
+}
+
+fn values1(t: Tensor<1>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap()
+}
+
+#[test]
+fn timm_safetensors_weights_arrive_in_the_right_tensors() {
+    let dir = std::env::temp_dir().join(format!("trainer-weights-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("swinv2_nano.safetensors");
+    let tensors = timm_nano_tensors();
+    write_safetensors(&file, &tensors, None, None);
+    let device = Device::flex();
+    let swin = trainer::model::swin_v2::SwinV2Config::nano().init(&device);
+    let (swin, report) = weights::load_timm(swin, &file).unwrap();
+    assert_eq!(report.loaded, tensors.len() - 1);
+    assert_eq!(report.unused, vec!["head.fc.weight".to_string()]);
+
+    // A Linear weight arrives transposed: burn [in, out][i][o] = timm [out, in][o][i].
+    let qkv = swin.layers[2].blocks[1].attn.qkv.weight.val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+    let (c_in, c_out) = (128, 384);
+    for (i, o) in [(0, 0), (5, 17), (127, 383), (64, 200)] {
+        let k_file = o * c_in + i;
+        assert_eq!(qkv[i * c_out + o], value("layers.2.blocks.1.attn.qkv.weight", k_file), "qkv[{i}][{o}]");
+    }
+    // LayerNorm weight -> gamma, bias -> beta; cpb_mlp.0 -> fc_in; logit_scale keeps its layout.
+    let gamma = values1(swin.layers[1].blocks[0].norm2.gamma.val());
+    assert_eq!(gamma[3], value("layers.1.blocks.0.norm2.weight", 3));
+    let beta = values1(swin.norm.beta.as_ref().unwrap().val());
+    assert_eq!(beta[255], value("norm.bias", 255));
+    let cpb = swin.layers[0].blocks[0].attn.cpb_mlp.fc_in.weight.val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+    assert_eq!(cpb[512 + 7], value("layers.0.blocks.0.attn.cpb_mlp.0.weight", 7 * 2 + 1), "fc_in[1][7] = file[7][1]");
+    let ls = swin.layers[3].blocks[0].attn.logit_scale.val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+    assert_eq!(ls[5], value("layers.3.blocks.0.attn.logit_scale", 5));
+    let conv = swin.patch_embed.proj.weight.val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+    assert_eq!(conv[100], value("patch_embed.proj.weight", 100), "conv weights keep PyTorch's layout");
+
+    // A missing tensor and a wrong shape are named.
+    write_safetensors(&file, &tensors, Some("layers.1.blocks.0.attn.v_bias"), None);
+    let err = weights::load_timm(trainer::model::swin_v2::SwinV2Config::nano().init(&device), &file).unwrap_err().to_string();
+    assert!(err.contains("missing") && err.contains("layers.1.blocks.0.attn.v_bias"), "{err}");
+    write_safetensors(&file, &tensors, None, Some("layers.0.blocks.0.mlp.fc1.weight"));
+    let err = weights::load_timm(trainer::model::swin_v2::SwinV2Config::nano().init(&device), &file).unwrap_err().to_string();
+    assert!(err.contains("layers.0.blocks.0.mlp.fc1.weight") && err.contains("shape"), "{err}");
+    std::fs::write(&file, b"not a safetensors file").unwrap();
+    let err = weights::load_timm(trainer::model::swin_v2::SwinV2Config::nano().init(&device), &file).unwrap_err().to_string();
+    assert!(err.contains("swinv2_nano.safetensors"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}

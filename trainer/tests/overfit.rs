@@ -1,0 +1,68 @@
+//! The whole training path (network, solvers, losses, adaptive weights, AdamW, inference)
+//! overfits a handful of samples to near-zero pose error.
+use burn::optim::{AdamWConfig, GradientsParams};
+use glam::{DMat4, DQuat, DVec3};
+use rand::{Rng, SeedableRng};
+use splat::camera::Camera;
+use synth::shard::Domain;
+use trainer::data::{self, Item, SceneNorm};
+use trainer::loss::AdaptiveWeights;
+use trainer::model::{NetConfig, Variant};
+use trainer::train;
+
+const SIZE: usize = 64;
+const GRID: usize = 4;
+
+fn items(n: usize) -> (Vec<Item>, SceneNorm) {
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(3);
+    let poses: Vec<DMat4> = (0..n)
+        .map(|_| {
+            let q = DQuat::from_euler(glam::EulerRot::YXZ, rng.random_range(-0.6..0.6), rng.random_range(-0.2..0.2), rng.random_range(-0.1..0.1));
+            DMat4::from_rotation_translation(q, DVec3::new(rng.random_range(-0.5..0.5), rng.random_range(-0.2..0.2), rng.random_range(-0.5..0.5)))
+        })
+        .collect();
+    let norm = SceneNorm::from_centres(poses.iter().map(|p| p.w_axis.truncate()));
+    let items = poses
+        .iter()
+        .enumerate()
+        .map(|(i, c2w)| {
+            let rgb = image::RgbImage::from_fn(SIZE as u32, SIZE as u32, |_, _| image::Rgb([rng.random(), rng.random(), rng.random()]));
+            let camera = Camera { c2w: *c2w, fx: 60.0, fy: 60.0, cx: 32.0, cy: 32.0, width: SIZE as u32, height: SIZE as u32 };
+            data::item_from_frame(&format!("f{i}"), Domain::Real, &rgb, &camera, GRID, &norm)
+        })
+        .collect();
+    (items, norm)
+}
+
+#[test]
+fn a_tiny_model_overfits_a_handful_of_samples() {
+    let (items, norm) = items(4);
+    let device = burn::tensor::Device::flex().autodiff();
+    device.seed(0);
+    let config = NetConfig::new(Variant::Grloc, "nano", GRID, SIZE, SIZE).unwrap();
+    let mut net = config.init(&device);
+    let mut optim = AdamWConfig::new().init();
+    let mut weights = AdaptiveWeights::default();
+    let refs: Vec<&Item> = items.iter().collect();
+    let sw = train::switches(Variant::Grloc);
+    let errors = |net: &trainer::model::GrlocNet| -> Vec<(f64, f64)> {
+        use burn::module::Module;
+        let poses = trainer::eval::predict(&net.valid(), &items, &norm, 4, &burn::tensor::Device::flex());
+        items.iter().zip(&poses).map(|(it, p)| synth::poses::pose_error(p, &it.c2w)).collect()
+    };
+    let before = synth::poses::summarize(&errors(&net));
+    let steps = 300;
+    for step in 0..steps {
+        let (images, targets) = data::batch(&refs, &norm, &device);
+        let pred = net.forward(images, 0.0);
+        let p = if step < steps / 3 { 1 } else { 2 };
+        let (total, _) = weights.combine(train::batch_terms(&pred, &targets, GRID, p, sw, norm.scale));
+        let lr = if step < 2 * steps / 3 { 1e-3 } else { 2e-4 };
+        let grads = GradientsParams::from_grads(total.backward(), &net);
+        net = optim.step(lr, net, grads);
+    }
+    let after = synth::poses::summarize(&errors(&net));
+    eprintln!("before: {:.2} cm / {:.2} deg, after: {:.3} cm / {:.3} deg", before.median_t_cm, before.median_r_deg, after.median_t_cm, after.median_r_deg);
+    assert!(before.median_t_cm > 10.0 && before.median_r_deg > 5.0, "the untrained network must be far off");
+    assert!(after.median_t_cm < 1.0 && after.median_r_deg < 0.5, "after {steps} steps: {:.3} cm / {:.3} deg", after.median_t_cm, after.median_r_deg);
+}
