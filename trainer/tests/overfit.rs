@@ -10,7 +10,7 @@ use trainer::loss::AdaptiveWeights;
 use trainer::model::{NetConfig, Variant};
 use trainer::train;
 
-const SIZE: usize = 64;
+const SIZE: usize = 32;
 const GRID: usize = 4;
 
 fn items(n: usize) -> (Vec<Item>, SceneNorm) {
@@ -27,7 +27,7 @@ fn items(n: usize) -> (Vec<Item>, SceneNorm) {
         .enumerate()
         .map(|(i, c2w)| {
             let rgb = image::RgbImage::from_fn(SIZE as u32, SIZE as u32, |_, _| image::Rgb([rng.random(), rng.random(), rng.random()]));
-            let camera = Camera { c2w: *c2w, fx: 60.0, fy: 60.0, cx: 32.0, cy: 32.0, width: SIZE as u32, height: SIZE as u32 };
+            let camera = Camera { c2w: *c2w, fx: 30.0, fy: 30.0, cx: 16.0, cy: 16.0, width: SIZE as u32, height: SIZE as u32 };
             data::item_from_frame(&format!("f{i}"), Domain::Real, &rgb, &camera, GRID, &norm)
         })
         .collect();

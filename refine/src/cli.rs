@@ -1,0 +1,268 @@
+//! The `refine` command: reads `poses.json` (or builds one by perturbing the ground truth),
+//! refines every pose against a fitted splat model, writes the refined `poses.json`
+//! atomically, prints the before/after table and writes the report (error CDF, a few
+//! query | initial render | refined render strips, `summary.json`).
+//!
+//! Every input is checked before anything is written: the poses file (named errors from
+//! [`synth::poses::read_poses`]), that every pose names a frame of the scene, and the PLY.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use glam::DMat4;
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::SeedableRng;
+use serde::Serialize;
+use splat::camera::Camera;
+use splat::gpu::GpuContext;
+use synth::dataset::{DatasetArgs, Split};
+use synth::poses::{format_table, read_poses, summarize, write_poses, ErrorSummary, PoseEntry, PosesFile};
+
+use crate::matcher::MatcherKind;
+use crate::{clean_pose, synthetic, Mode, Outcome, RefineConfig, Refiner};
+
+/// Query | initial render | refined render strips written by default.
+pub const DEFAULT_EXAMPLES: usize = 3;
+
+#[derive(Clone, Debug, clap::Parser)]
+#[command(name = "refine", version, about = "GRLoc_ref: refine camera poses against a fitted 3DGS model (render, match, PnP-RANSAC)")]
+pub struct Args {
+    /// Initial poses (poses.json of DESIGN.md, e.g. `trainer eval`'s output).
+    #[arg(long, required_unless_present = "perturb_from_gt", conflicts_with = "perturb_from_gt")]
+    pub init: Option<PathBuf>,
+    /// Instead of --init: start from the ground truth of --split's frames, each moved by exactly
+    /// CM centimetres and turned by DEG degrees in random directions (seeded by --seed); the start
+    /// poses are written next to --out as `<out>.init.json`.
+    #[arg(long, num_args = 2, value_names = ["CM", "DEG"])]
+    pub perturb_from_gt: Option<Vec<f64>>,
+    /// Split used by --perturb-from-gt.
+    #[arg(long, value_enum, default_value_t = Split::Test)]
+    pub split: Split,
+    /// The fitted model (INRIA PLY, e.g. `synth fit`'s scene.ply).
+    #[arg(long)]
+    pub splat: PathBuf,
+    #[command(flatten)]
+    pub dataset: DatasetArgs,
+    /// Refined poses [default: refined.json].
+    #[arg(long, default_value = "refined.json")]
+    pub out: PathBuf,
+    /// Report folder (CDF PNG, example strips, summary.json) [default: <out without .json>_report].
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Refinement mode.
+    #[arg(long, value_enum, default_value_t = Mode::Matcher)]
+    pub mode: Mode,
+    /// Matcher (matcher mode).
+    #[arg(long, value_enum, default_value_t = MatcherKind::Lk)]
+    pub matcher: MatcherKind,
+    /// Most render-match-solve passes (matcher mode).
+    #[arg(long, default_value_t = RefineConfig::default().passes)]
+    pub passes: usize,
+    /// Fewest PnP inliers for a pose to be accepted.
+    #[arg(long, default_value_t = crate::pnp::PnpConfig::default().min_inliers)]
+    pub min_inliers: usize,
+    /// Adam steps per image scale (photometric mode).
+    #[arg(long, default_value_t = crate::photometric::PhotometricConfig::default().steps)]
+    pub photometric_steps: usize,
+    /// Refine only the first N poses.
+    #[arg(long)]
+    pub limit: Option<usize>,
+    /// Query | initial render | refined render strips to write.
+    #[arg(long, default_value_t = DEFAULT_EXAMPLES)]
+    pub examples: usize,
+    /// Seed of --perturb-from-gt and of RANSAC.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Adapter (index or name substring).
+    #[arg(long)]
+    pub adapter: Option<String>,
+}
+
+/// What `summary.json` holds.
+#[derive(Serialize)]
+struct Summary {
+    mode: Mode,
+    matcher: MatcherKind,
+    poses: usize,
+    kept_initial: usize,
+    before: Option<ErrorSummary>,
+    after: Option<ErrorSummary>,
+    seconds_per_query_mean: f64,
+    seconds_per_query_median: f64,
+    adapter: String,
+}
+
+fn report_dir(args: &Args) -> PathBuf {
+    args.report.clone().unwrap_or_else(|| {
+        let stem = args.out.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "refined".into());
+        args.out.with_file_name(format!("{stem}_report"))
+    })
+}
+
+fn init_path(out: &Path) -> PathBuf {
+    let stem = out.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "refined".into());
+    out.with_file_name(format!("{stem}.init.json"))
+}
+
+/// `query | initial render | refined render`.
+fn strip(query: &image::RgbImage, a: &image::RgbImage, b: &image::RgbImage) -> image::RgbImage {
+    let (w, h) = query.dimensions();
+    let mut out = image::RgbImage::new(3 * w, h);
+    for (k, img) in [query, a, b].into_iter().enumerate() {
+        image::imageops::replace(&mut out, img, (k as u32 * w) as i64, 0);
+    }
+    out
+}
+
+pub fn run(args: &Args) -> Result<()> {
+    // 1. Inputs, all checked before anything is written.
+    let dataset = args.dataset.open()?;
+    let mut poses = match (&args.init, &args.perturb_from_gt) {
+        (Some(path), _) => read_poses(path)?,
+        (None, Some(v)) => {
+            let (cm, deg) = (v[0], v[1]);
+            if !(cm.is_finite() && deg.is_finite() && cm >= 0.0 && deg >= 0.0) {
+                bail!("--perturb-from-gt {cm} {deg}: both must be non-negative numbers");
+            }
+            let mut rng = rand_pcg::Pcg64::seed_from_u64(args.seed);
+            let frames = dataset.frames(args.split);
+            if frames.is_empty() {
+                bail!("the {} split of {} has no frames", args.split.as_str(), args.dataset.scene);
+            }
+            let poses = frames
+                .iter()
+                .map(|f| {
+                    let mut e = PoseEntry::new(f.name.clone(), synthetic::perturb_pose(&f.camera.c2w, cm, deg, &mut rng));
+                    e.gt_c2w = Some(f.camera.c2w);
+                    e
+                })
+                .collect();
+            PosesFile { poses, ..Default::default() }
+        }
+        (None, None) => bail!("give --init poses.json or --perturb-from-gt CM DEG"),
+    };
+    let unknown: Vec<&str> = poses.poses.iter().filter(|p| dataset.frame(&p.name).is_none()).map(|p| p.name.as_str()).collect();
+    if !unknown.is_empty() {
+        let shown: Vec<&str> = unknown.iter().take(5).copied().collect();
+        bail!(
+            "{}: {} pose(s) name frames that scene {} does not have: {}{}",
+            args.init.as_ref().map_or("--perturb-from-gt".into(), |p| p.display().to_string()),
+            unknown.len(),
+            args.dataset.scene,
+            shown.join(", "),
+            if unknown.len() > shown.len() { ", ..." } else { "" }
+        );
+    }
+    if let Some(n) = args.limit {
+        poses.poses.truncate(n);
+    }
+    let gaussians = splat::ply::read_ply(&args.splat)?;
+    // Ground truth from the dataset where the file has none.
+    for p in &mut poses.poses {
+        if p.gt_c2w.is_none() {
+            p.gt_c2w = dataset.frame(&p.name).map(|f| f.camera.c2w);
+        }
+    }
+    poses.fill_errors();
+    if args.perturb_from_gt.is_some() {
+        write_poses(&init_path(&args.out), &poses)?;
+    }
+
+    // 2. Refinement.
+    let cfg = RefineConfig {
+        mode: args.mode,
+        passes: args.passes,
+        matcher: crate::matcher::MatcherConfig { kind: args.matcher, ..Default::default() },
+        pnp: crate::pnp::PnpConfig { min_inliers: args.min_inliers, seed: args.seed, ..Default::default() },
+        photometric: crate::photometric::PhotometricConfig { steps: args.photometric_steps, ..Default::default() },
+        ..Default::default()
+    };
+    let ctx = GpuContext::new(args.adapter.as_deref())?;
+    let adapter = splat::gpu::describe(&ctx.info);
+    let mut refiner = Refiner::new(ctx, &gaussians, cfg)?;
+    let n = poses.poses.len();
+    let tty = std::io::stderr().is_terminal();
+    let bar = if tty { ProgressBar::new(n as u64) } else { ProgressBar::hidden() };
+    bar.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} {per_sec} eta {eta} {msg}").expect("template"));
+    let started = Instant::now();
+    let mut outcomes: Vec<Outcome> = Vec::with_capacity(n);
+    let mut refined = poses.clone();
+    for (i, entry) in refined.poses.iter_mut().enumerate() {
+        let frame = dataset.frame(&entry.name).expect("checked above");
+        let query = frame.load_rgb()?;
+        let init = Camera { c2w: clean_pose(&entry.c2w), ..frame.camera };
+        let out = refiner.refine(&query, &init).with_context(|| format!("refining {}", entry.name))?;
+        entry.c2w = out.c2w;
+        if out.note.is_some() {
+            entry.note = out.note.clone();
+        }
+        let msg = match (&entry.gt_c2w, &poses.poses[i].gt_c2w) {
+            (Some(gt), Some(_)) => {
+                let (t0, r0) = synth::poses::pose_error(&poses.poses[i].c2w, gt);
+                let (t1, r1) = synth::poses::pose_error(&out.c2w, gt);
+                format!("{}: {t0:.2} cm {r0:.2} deg -> {t1:.2} cm {r1:.2} deg ({:.2} s)", entry.name, out.seconds)
+            }
+            _ => format!("{}: {:.2} s", entry.name, out.seconds),
+        };
+        if tty {
+            bar.set_message(msg);
+            bar.inc(1);
+        } else {
+            eprintln!("[{}/{n}] {msg}{}", i + 1, out.note.as_deref().map(|s| format!(" ({s})")).unwrap_or_default());
+        }
+        outcomes.push(out);
+    }
+    bar.finish_and_clear();
+    refined.fill_errors();
+
+    // 3. Outputs: the poses first (atomic), then the report.
+    write_poses(&args.out, &refined)?;
+    let (before, after) = (poses.errors(), refined.errors());
+    let label = match args.mode {
+        Mode::Matcher => format!("refined (matcher, {:?})", args.matcher).to_lowercase(),
+        Mode::Photometric => "refined (photometric)".to_string(),
+    };
+    let mut secs: Vec<f64> = outcomes.iter().map(|o| o.seconds).collect();
+    let mean = secs.iter().sum::<f64>() / secs.len().max(1) as f64;
+    let median = synth::poses::median(&secs);
+    secs.clear();
+    let kept = outcomes.iter().filter(|o| o.kept_initial).count();
+    let summary = Summary {
+        mode: args.mode,
+        matcher: args.matcher,
+        poses: n,
+        kept_initial: kept,
+        before: (!before.is_empty()).then(|| summarize(&before)),
+        after: (!after.is_empty()).then(|| summarize(&after)),
+        seconds_per_query_mean: mean,
+        seconds_per_query_median: median,
+        adapter,
+    };
+    println!("{n} poses refined in {:.1} s ({mean:.2} s per query, median {median:.2} s); {kept} kept their initial pose", started.elapsed().as_secs_f64());
+    if let (Some(b), Some(a)) = (&summary.before, &summary.after) {
+        print!("{}", format_table(&[("initial", b), (label.as_str(), a)]));
+    } else {
+        println!("(no ground truth: no error table)");
+    }
+    println!("wrote {}", args.out.display());
+    let dir = report_dir(args);
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    if !before.is_empty() {
+        synth::plots::error_cdf_png(&dir.join("error_cdf.png"), "pose error CDF", &[("initial", before), (label.as_str(), after)])?;
+    }
+    for (entry, out) in refined.poses.iter().zip(&outcomes).take(args.examples) {
+        let frame = dataset.frame(&entry.name).expect("checked");
+        let query = frame.load_rgb()?;
+        let init_c2w: DMat4 = clean_pose(&poses.get(&entry.name).expect("same names").c2w);
+        let a = refiner.render(&Camera { c2w: init_c2w, ..frame.camera })?.rgb8();
+        let b = refiner.render(&Camera { c2w: out.c2w, ..frame.camera })?.rgb8();
+        let name: String = entry.name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' }).collect();
+        splat::output::write_png(&dir.join(format!("example_{name}.png")), &strip(&query, &a, &b))?;
+    }
+    let text = serde_json::to_string_pretty(&summary)?;
+    splat::output::write_atomic(&dir.join("summary.json"), |tmp| Ok(std::fs::write(tmp, text.as_bytes())?))?;
+    println!("report in {}", dir.display());
+    Ok(())
+}

@@ -1,0 +1,319 @@
+//! Correspondences between a render (at the current pose estimate) and the query photograph.
+//!
+//! Two matchers, both built on this crate's own code:
+//! - [`MatcherKind::Lk`] (default): Shi-Tomasi corners on the render, tracked into the query by
+//!   pyramidal Lucas-Kanade (Bouguet 2001, as OpenCV's `calcOpticalFlowPyrLK`: inverse
+//!   compositional steps with the template's gradients, coarse to fine), then tracked back;
+//!   a track is kept when the forward-backward error (Kalal et al. 2010) is small. Sub-pixel.
+//! - [`MatcherKind::Brief`]: Shi-Tomasi corners on both images, BRIEF descriptors (Calonder et
+//!   al. 2010; 256 point-pair tests in a 31x31 patch of the smoothed image, no orientation: the
+//!   pose is already close), mutual nearest neighbours in Hamming distance with Lowe's ratio
+//!   test and a search radius. Integer-pixel positions.
+//!
+//! Both run on local-contrast-normalised grey images (see [`crate::image::Gray::normalized`]),
+//! which absorbs the exposure and white-balance differences between render and photograph.
+//! Positions are in the continuous pixel coordinates that K maps to (pixel centre `u + 0.5`).
+
+use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
+
+use crate::image::{pyramid, Gray};
+
+/// Which matcher [`match_images`] runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MatcherKind {
+    /// Pyramidal Lucas-Kanade from the render into the query, forward-backward checked.
+    Lk,
+    /// Shi-Tomasi + BRIEF, mutual Hamming nearest neighbours.
+    Brief,
+}
+
+/// Matcher settings.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MatcherConfig {
+    pub kind: MatcherKind,
+    /// Most corners kept on the render (best Shi-Tomasi score first, one per grid cell).
+    pub max_corners: usize,
+    /// Side of the non-maximum-suppression grid cell in pixels.
+    pub cell: usize,
+    /// Corners scoring below this share of the best score are dropped (OpenCV
+    /// `goodFeaturesToTrack` qualityLevel 0.01).
+    pub quality: f32,
+    /// LK window half-size (OpenCV's default window is 21x21; 7 gives 15x15, enough at 320x240).
+    pub lk_half_window: usize,
+    /// Pyramid levels (level 0 = full size); 4 levels reach ~ half-window * 8 = 56 px.
+    pub lk_levels: usize,
+    /// LK iterations per level and the step size (px) that ends them (OpenCV: 30, 0.01).
+    pub lk_iterations: usize,
+    pub lk_epsilon: f32,
+    /// Largest forward-backward error in pixels for a track to be kept.
+    pub fb_max_px: f32,
+    /// Radius of the local contrast normalisation (pixels at each level); 0 switches it off.
+    pub normalize_radius: usize,
+    /// BRIEF: Lowe ratio and the largest displacement searched (pixels).
+    pub brief_ratio: f32,
+    pub brief_radius_px: f32,
+}
+
+impl Default for MatcherConfig {
+    fn default() -> Self {
+        MatcherConfig {
+            kind: MatcherKind::Lk,
+            max_corners: 600,
+            cell: 8,
+            quality: 0.01,
+            lk_half_window: 7,
+            lk_levels: 4,
+            lk_iterations: 30,
+            lk_epsilon: 0.01,
+            fb_max_px: 0.5,
+            normalize_radius: 6,
+            brief_ratio: 0.85,
+            brief_radius_px: 60.0,
+        }
+    }
+}
+
+/// One correspondence: `render` position (where the 3D point is lifted from) and `query`
+/// position, both in K's continuous pixel coordinates.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Match {
+    pub render: [f32; 2],
+    pub query: [f32; 2],
+}
+
+/// Shi-Tomasi corners of `img` where `mask` (same size, row-major) is true: one per
+/// `cell x cell` block (its best), at least `margin` pixels from the border, best first.
+/// Returns pixel-centre positions `(u + 0.5, v + 0.5)`.
+pub fn corners(img: &Gray, mask: Option<&[bool]>, cfg: &MatcherConfig, margin: usize) -> Vec<[f32; 2]> {
+    let score = img.min_eigen(2);
+    let best = score.data.iter().copied().fold(0.0f32, f32::max);
+    if best <= 0.0 {
+        return vec![];
+    }
+    let floor = cfg.quality * best;
+    let (w, h) = (img.width, img.height);
+    let cell = cfg.cell.max(1);
+    let mut picks = vec![];
+    for cv in (0..h).step_by(cell) {
+        for cu in (0..w).step_by(cell) {
+            let mut top: Option<(f32, usize, usize)> = None;
+            for v in cv.max(margin)..(cv + cell).min(h.saturating_sub(margin)) {
+                for u in cu.max(margin)..(cu + cell).min(w.saturating_sub(margin)) {
+                    let i = v * w + u;
+                    if mask.is_some_and(|m| !m[i]) {
+                        continue;
+                    }
+                    let s = score.data[i];
+                    if s > floor && top.is_none_or(|t| s > t.0) {
+                        top = Some((s, u, v));
+                    }
+                }
+            }
+            if let Some(t) = top {
+                picks.push(t);
+            }
+        }
+    }
+    picks.sort_by(|a, b| b.0.total_cmp(&a.0));
+    picks.truncate(cfg.max_corners);
+    picks.into_iter().map(|(_, u, v)| [u as f32 + 0.5, v as f32 + 0.5]).collect()
+}
+
+/// A pyramid with per-level gradients (the template side of inverse compositional LK).
+pub struct LkPyramid {
+    pub levels: Vec<Gray>,
+    grads: Vec<(Gray, Gray)>,
+}
+
+impl LkPyramid {
+    pub fn new(img: &Gray, cfg: &MatcherConfig) -> Self {
+        let levels: Vec<Gray> = pyramid(img, cfg.lk_levels)
+            .into_iter()
+            .map(|l| if cfg.normalize_radius > 0 { l.normalized(cfg.normalize_radius) } else { l })
+            .collect();
+        let grads = levels.iter().map(|l| l.gradients()).collect();
+        LkPyramid { levels, grads }
+    }
+}
+
+/// Tracks `p` (in `from`) into `to` with pyramidal LK starting from the displacement `guess`;
+/// returns the position in `to`, or `None` when the window leaves the image or the structure
+/// tensor is degenerate.
+pub fn lk_track(from: &LkPyramid, to: &LkPyramid, p: [f32; 2], guess: [f32; 2], cfg: &MatcherConfig) -> Option<[f32; 2]> {
+    let r = cfg.lk_half_window as isize;
+    let top = from.levels.len().min(to.levels.len()) - 1;
+    let mut d = [guess[0] / (1 << top) as f32, guess[1] / (1 << top) as f32];
+    let n = ((2 * r + 1) * (2 * r + 1)) as usize;
+    let mut tpl = vec![0.0f32; n];
+    let mut gxs = vec![0.0f32; n];
+    let mut gys = vec![0.0f32; n];
+    for level in (0..=top).rev() {
+        let scale = 1.0 / (1 << level) as f32;
+        let (x, y) = (p[0] * scale, p[1] * scale);
+        let (t, (gx, gy), img) = (&from.levels[level], &from.grads[level], &to.levels[level]);
+        let (mut a, mut b, mut c) = (0.0f32, 0.0f32, 0.0f32);
+        let mut k = 0;
+        for dy in -r..=r {
+            for dx in -r..=r {
+                let (sx, sy) = (x + dx as f32, y + dy as f32);
+                tpl[k] = t.sample(sx, sy);
+                let (ix, iy) = (gx.sample(sx, sy), gy.sample(sx, sy));
+                gxs[k] = ix;
+                gys[k] = iy;
+                a += ix * ix;
+                b += ix * iy;
+                c += iy * iy;
+                k += 1;
+            }
+        }
+        let det = a * c - b * b;
+        let min_eig = 0.5 * (a + c) - (0.25 * (a - c) * (a - c) + b * b).sqrt();
+        // OpenCV's minEigThreshold (1e-4) is per pixel of the window, on [0, 1] images; these are
+        // contrast-normalised (unit local std), so the same bound is far from binding.
+        if det.abs() < 1e-12 || min_eig / (n as f32) < 1e-4 {
+            return None;
+        }
+        for _ in 0..cfg.lk_iterations {
+            let (qx, qy) = (x + d[0], y + d[1]);
+            // Sampling clamps at the border, so the window may overhang; the point may not.
+            if !img.inside(qx, qy, 0.0) {
+                return None;
+            }
+            let (mut bx, mut by) = (0.0f32, 0.0f32);
+            let mut k = 0;
+            for dy in -r..=r {
+                for dx in -r..=r {
+                    let e = img.sample(qx + dx as f32, qy + dy as f32) - tpl[k];
+                    bx += e * gxs[k];
+                    by += e * gys[k];
+                    k += 1;
+                }
+            }
+            let step = [-(c * bx - b * by) / det, -(a * by - b * bx) / det];
+            d[0] += step[0];
+            d[1] += step[1];
+            if step[0] * step[0] + step[1] * step[1] < cfg.lk_epsilon * cfg.lk_epsilon {
+                break;
+            }
+        }
+        if level > 0 {
+            d = [2.0 * d[0], 2.0 * d[1]];
+        }
+    }
+    let q = [p[0] + d[0], p[1] + d[1]];
+    to.levels[0].inside(q[0], q[1], 1.0).then_some(q)
+}
+
+/// LK from the render's corners into the query, each track checked by tracking it back.
+pub fn match_lk(render: &Gray, query: &Gray, points: &[[f32; 2]], cfg: &MatcherConfig) -> Vec<Match> {
+    let pr = LkPyramid::new(render, cfg);
+    let pq = LkPyramid::new(query, cfg);
+    points
+        .par_iter()
+        .filter_map(|&p| {
+            let q = lk_track(&pr, &pq, p, [0.0, 0.0], cfg)?;
+            let back = lk_track(&pq, &pr, q, [p[0] - q[0], p[1] - q[1]], cfg)?;
+            let fb = ((back[0] - p[0]).powi(2) + (back[1] - p[1]).powi(2)).sqrt();
+            (fb <= cfg.fb_max_px).then_some(Match { render: p, query: q })
+        })
+        .collect()
+}
+
+/// BRIEF test pairs: 256 pairs of offsets in a 31x31 patch, isotropic Gaussian with
+/// sigma = patch / 5 (Calonder et al. 2010, sampling strategy G II), fixed seed.
+fn brief_pattern() -> Vec<[i32; 4]> {
+    const PATCH_HALF: f64 = 15.0;
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(0x42f1);
+    let sigma = 2.0 * PATCH_HALF / 5.0;
+    let mut normal = || {
+        // Box-Muller.
+        let (u1, u2): (f64, f64) = (rng.random_range(1e-12..1.0), rng.random_range(0.0..1.0));
+        let z = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos() * sigma;
+        z.round().clamp(-PATCH_HALF, PATCH_HALF) as i32
+    };
+    (0..256).map(|_| [normal(), normal(), normal(), normal()]).collect()
+}
+
+/// 256-bit descriptor of the patch around integer pixel centre `p` of a smoothed image.
+fn brief_descriptor(img: &Gray, p: [f32; 2], pattern: &[[i32; 4]]) -> [u64; 4] {
+    let (u, v) = ((p[0] - 0.5) as isize, (p[1] - 0.5) as isize);
+    let at = |du: i32, dv: i32| {
+        let (x, y) = ((u + du as isize).clamp(0, img.width as isize - 1), (v + dv as isize).clamp(0, img.height as isize - 1));
+        img.data[y as usize * img.width + x as usize]
+    };
+    let mut d = [0u64; 4];
+    for (i, t) in pattern.iter().enumerate() {
+        if at(t[0], t[1]) < at(t[2], t[3]) {
+            d[i / 64] |= 1 << (i % 64);
+        }
+    }
+    d
+}
+
+fn hamming(a: &[u64; 4], b: &[u64; 4]) -> u32 {
+    a.iter().zip(b).map(|(x, y)| (x ^ y).count_ones()).sum()
+}
+
+/// Shi-Tomasi + BRIEF matching, mutual nearest neighbours within `brief_radius_px`.
+pub fn match_brief(render: &Gray, query: &Gray, points: &[[f32; 2]], cfg: &MatcherConfig) -> Vec<Match> {
+    const PATCH_MARGIN: usize = 16;
+    let pattern = brief_pattern();
+    let prep = |g: &Gray| {
+        let g = if cfg.normalize_radius > 0 { g.normalized(cfg.normalize_radius) } else { g.clone() };
+        g.box_blur(2)
+    };
+    let (sr, sq) = (prep(render), prep(query));
+    let qcfg = MatcherConfig { max_corners: cfg.max_corners * 2, ..cfg.clone() };
+    let qpoints = corners(query, None, &qcfg, PATCH_MARGIN);
+    let dr: Vec<[u64; 4]> = points.iter().map(|p| brief_descriptor(&sr, *p, &pattern)).collect();
+    let dq: Vec<[u64; 4]> = qpoints.iter().map(|p| brief_descriptor(&sq, *p, &pattern)).collect();
+    let r2 = cfg.brief_radius_px * cfg.brief_radius_px;
+    let near = |a: [f32; 2], b: [f32; 2]| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) <= r2;
+    // Best and second best in each direction.
+    let best_of = |d: &[u64; 4], p: [f32; 2], cands: &[[u64; 4]], pos: &[[f32; 2]]| {
+        let mut best = (u32::MAX, usize::MAX);
+        let mut second = u32::MAX;
+        for (j, c) in cands.iter().enumerate() {
+            if !near(p, pos[j]) {
+                continue;
+            }
+            let h = hamming(d, c);
+            if h < best.0 {
+                second = best.0;
+                best = (h, j);
+            } else if h < second {
+                second = h;
+            }
+        }
+        (best, second)
+    };
+    let backward: Vec<usize> = dq.par_iter().zip(&qpoints).map(|(d, p)| best_of(d, *p, &dr, points).0 .1).collect();
+    dr.par_iter()
+        .zip(points.par_iter())
+        .enumerate()
+        .filter_map(|(i, (d, p))| {
+            let ((h, j), second) = best_of(d, *p, &dq, &qpoints);
+            if j == usize::MAX || backward[j] != i {
+                return None;
+            }
+            let ratio_ok = second == u32::MAX || (h as f32) < cfg.brief_ratio * second as f32;
+            ratio_ok.then_some(Match { render: *p, query: qpoints[j] })
+        })
+        .collect()
+}
+
+/// Corners of `render` (where `mask` allows) matched into `query` with `cfg.kind`.
+pub fn match_images(render: &Gray, query: &Gray, mask: Option<&[bool]>, cfg: &MatcherConfig) -> Vec<Match> {
+    match cfg.kind {
+        MatcherKind::Lk => {
+            let points = corners(render, mask, cfg, cfg.lk_half_window + 2);
+            match_lk(render, query, &points, cfg)
+        }
+        MatcherKind::Brief => {
+            let points = corners(render, mask, cfg, 16);
+            match_brief(render, query, &points, cfg)
+        }
+    }
+}
