@@ -45,6 +45,8 @@ pub const DEFAULT_DOMAIN_WEIGHT: f32 = 0.1;
 const LR_FINAL_FRACTION: f64 = 0.01;
 /// Ganin & Lempitsky's GRL ramp steepness.
 const GRL_RAMP: f64 = 10.0;
+/// Log-line interval when stderr is not a terminal (no progress bar).
+const LOG_EVERY_STEPS: usize = 10;
 /// Validation frames evaluated after each epoch at most.
 const MAX_VALIDATION_FRAMES: usize = 64;
 
@@ -332,7 +334,7 @@ fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<
         let (total, logged) = step_loss(&mut state.meta.weights, &pred, &targets, &items, real.grid, p, sw, norm.scale, args)?;
         let value = loss::scalar(&total);
         if !value.is_finite() {
-            bail!("epoch {}: the loss became {value} at step {}", epoch + 1, state.meta.step);
+            bail!("epoch {}: the loss became {value} at step {} (weighted terms {logged:?})", epoch + 1, state.meta.step);
         }
         let grads = GradientsParams::from_grads(total.backward(), &state.net);
         state.net = state.optim.step(lr, state.net.clone(), grads);
@@ -342,6 +344,9 @@ fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<
         last_terms = logged;
         bar.set_message(format!("epoch {} loss {value:.4} p={p}", epoch + 1));
         bar.inc(1);
+        if bar.is_hidden() && state.meta.step % LOG_EVERY_STEPS == 0 {
+            eprintln!("step {}/{total_steps}: loss {value:.4} (p = {p}, lr {lr:.2e}, grl {lambda:.2})", state.meta.step);
+        }
     }
     Ok((loss_sum / count.max(1) as f32, last_terms))
 }

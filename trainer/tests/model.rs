@@ -244,3 +244,19 @@ fn timm_safetensors_weights_arrive_in_the_right_tensors() {
     assert!(err.contains("swinv2_nano.safetensors"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn gradients_stay_finite_when_windows_are_padded() {
+    // 96x64 -> token grids 24x16, 12x8, 6x4, 3x2: the 12x8 stage pads its windows with zero
+    // tokens, whose normalisation must not turn the gradient into NaN.
+    let device = Device::flex().autodiff();
+    let net = NetConfig::new(Variant::Grloc, "nano", 4, 96, 64).unwrap().init(&device);
+    let image = Tensor::<4>::random([2, 3, 64, 96], Distribution::Normal(0.0, 1.0), &device);
+    let pred = net.forward(image, 0.5);
+    let loss = pred.rays.unwrap().sum() + pred.points.unwrap().sum() + pred.domain_logits[0].clone().sum();
+    let grads = loss.backward();
+    let w = &net.branches[0].backbone.swin.as_ref().unwrap().patch_embed.proj.weight;
+    let g = w.val().grad(&grads).expect("gradient").into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+    assert!(g.iter().all(|v| v.is_finite()), "non-finite gradient in the patch embedding");
+    assert!(g.iter().any(|v| *v != 0.0));
+}

@@ -298,10 +298,14 @@ impl GrlocNet {
     }
 }
 
+/// Unit rows, with the epsilon inside the square root so a zero row has a finite gradient.
 fn normalize_rows(x: Tensor<3>) -> Tensor<3> {
-    let norm = x.clone().powf_scalar(2.0).sum_dim(2).sqrt().clamp_min(1e-8);
+    let norm = (x.clone().powf_scalar(2.0).sum_dim(2) + ROW_NORM_EPS).sqrt();
     x / norm
 }
+
+/// Inside the square root of [`normalize_rows`].
+const ROW_NORM_EPS: f32 = 1e-12;
 
 /// Continuous 6-D rotation representation (Zhou et al. 2019): Gram-Schmidt on two columns.
 pub fn rotation_from_6d(x_b6: Tensor<2>, b: usize) -> Tensor<3> {

@@ -42,7 +42,8 @@ pub struct SwinV2Config {
 }
 
 impl SwinV2Config {
-    /// CPU-sized: ~0.4M parameters, runs a training step in a fraction of a second on 2 cores.
+    /// CPU-sized: 1.5M parameters per branch (most of them in the last stage); a batch-8
+    /// training step of the two-branch network at 128x96 takes ~1.5 s on 2 cores (BENCHMARKS.md).
     pub fn nano() -> Self {
         Self { embed_dim: 32, depths: vec![1, 1, 2, 1], num_heads: vec![1, 2, 4, 8], window_size: 8, patch_size: 4, mlp_ratio: 4 }
     }
@@ -282,10 +283,16 @@ impl WindowAttention {
     }
 }
 
+/// `x / sqrt(|x|^2 + eps)`: padded tokens are exactly zero, and `sqrt` of zero has an infinite
+/// derivative (NaN once multiplied by the zero upstream gradient); the epsilon inside keeps it
+/// finite, where timm's `F.normalize` clamps the norm instead.
 fn l2_normalize(x: Tensor<4>) -> Tensor<4> {
-    let norm = x.clone().powf_scalar(2.0).sum_dim(3).sqrt().clamp_min(1e-12);
+    let norm = (x.clone().powf_scalar(2.0).sum_dim(3) + NORMALIZE_EPS).sqrt();
     x / norm
 }
+
+/// Inside the square root of [`l2_normalize`] (timm's `F.normalize` eps is 1e-12 on the norm).
+const NORMALIZE_EPS: f32 = 1e-24;
 
 /// timm's `relative_coords_table` (log-spaced, flattened `[(2ws-1)^2, 2]`) and
 /// `relative_position_index` (`[ws^2 * ws^2]`).
