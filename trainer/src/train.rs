@@ -155,7 +155,7 @@ pub fn run(args: &FitArgs) -> Result<()> {
     for epoch in state.meta.epochs_done..args.epochs {
         let loss = train_epoch(args, &mut state, &real, synthetic.as_ref(), epoch, total_steps, &device, &bar)?;
         let (val_t, val_r) = validate(&state, &validation, &device);
-        bar.println(format!(
+        say(&bar, format!(
             "epoch {:>3}/{}: loss {:.4}{}",
             epoch + 1,
             args.epochs,
@@ -406,6 +406,15 @@ fn validate(state: &State, items: &[Item], device: &Device) -> (Option<f64>, Opt
     let errors: Vec<(f64, f64)> = items.iter().zip(&poses).map(|(it, est)| synth::poses::pose_error(est, &it.c2w)).collect();
     let s = synth::poses::summarize(&errors);
     (Some(s.median_t_cm), Some(s.median_r_deg))
+}
+
+/// A line above the progress bar, or on stderr when there is no bar (not a terminal).
+fn say(bar: &ProgressBar, line: String) {
+    if bar.is_hidden() {
+        eprintln!("{line}");
+    } else {
+        bar.println(line);
+    }
 }
 
 fn progress_bar(total: u64, done: u64) -> ProgressBar {

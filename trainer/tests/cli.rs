@@ -1,0 +1,115 @@
+//! `trainer fit` / `trainer eval` from the command line on a tiny procedural scene whose real
+//! frames are written into shards here (by `synth::shard`, not by `synth render`): training
+//! runs and resumes, eval's poses.json carries errors that agree with an independent
+//! computation from its poses, and bad input is named.
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use glam::{DMat3, DMat4};
+use synth::shard::manifest::{write_manifest, Planned};
+use synth::shard::{Domain, Manifest, Sample, SampleMeta, ShardWriter};
+
+const SIZE: u32 = 64;
+const GRID: u32 = 4;
+
+fn tmp(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("trainer-cli-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn make_scene(dir: &Path) -> PathBuf {
+    let scene = dir.join("scene");
+    let config = synth::dataset::procedural::MakeSceneConfig { width: SIZE, height: SIZE, frames_per_sequence: 6, samples: 1, ..Default::default() };
+    synth::dataset::procedural::make_scene(&scene, &config).unwrap();
+    scene
+}
+
+/// The scene's training frames as real samples in one shard with a complete manifest.
+fn write_shards(scene: &Path, dir: &Path) -> PathBuf {
+    let ds = synth::dataset::Dataset::load(scene, &Default::default()).unwrap();
+    let shards = dir.join("shards");
+    std::fs::create_dir_all(&shards).unwrap();
+    let mut w = ShardWriter::create(&shards.join(Domain::Real.shard_file(0)), Domain::Real, 0).unwrap();
+    let frames = ds.frames(synth::dataset::Split::Train);
+    for (i, f) in frames.iter().enumerate() {
+        let cam = f.camera;
+        let d = synth::maps::patch_rays_cam(&cam, GRID);
+        let f32s = |v: Vec<glam::DVec3>| v.iter().map(|p| [p.x as f32, p.y as f32, p.z as f32]).collect();
+        w.append(&Sample {
+            key: format!("real{i:04}"),
+            meta: SampleMeta { c2w: splat::camera::mat4_to_rows(&cam.c2w), fx: cam.fx, fy: cam.fy, cx: cam.cx, cy: cam.cy, width: SIZE, height: SIZE, grid: GRID, domain: Domain::Real, source: f.name.clone() },
+            rgb: f.load_rgb().unwrap(),
+            depth: vec![0.0; (SIZE * SIZE) as usize],
+            rays: f32s(synth::maps::world_rays(&cam.c2w, &d)),
+            points: f32s(synth::maps::world_points(&cam.c2w, &d)),
+        })
+        .unwrap();
+    }
+    let mut m = Manifest::new(serde_json::json!({}), Planned { shards: 1, real_samples: frames.len(), synthetic_samples: 0 }, None);
+    m.record(w.finish().unwrap());
+    write_manifest(&shards, &m).unwrap();
+    shards
+}
+
+fn trainer(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_trainer")).args(args).output().unwrap()
+}
+
+fn rotation_deg(a: &DMat4, b: &DMat4) -> f64 {
+    let (ra, rb) = (DMat3::from_mat4(*a), DMat3::from_mat4(*b));
+    let m = ra.transpose() * rb;
+    (((m.x_axis.x + m.y_axis.y + m.z_axis.z) - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+#[test]
+fn fit_resumes_and_eval_writes_errors_that_agree_with_its_poses() {
+    let dir = tmp("fit");
+    let scene = make_scene(&dir);
+    let shards = write_shards(&scene, &dir);
+    let out = dir.join("run");
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let fit_args = ["fit", "--shards", &s(&shards), "--out", &s(&out), "--epochs", "2", "--batch-size", "4"];
+    let r = trainer(&fit_args);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("checkpoint/checkpoint.json")).unwrap()).unwrap();
+    assert_eq!(meta["epochs_done"], 2);
+    assert!(out.join("curve.png").is_file());
+    // The same command again resumes after the last epoch and trains no more.
+    let r = trainer(&fit_args);
+    assert!(r.status.success());
+    assert!(String::from_utf8_lossy(&r.stderr).contains("resuming"), "{}", String::from_utf8_lossy(&r.stderr));
+
+    let poses = dir.join("poses.json");
+    let r = trainer(&["eval", "--checkpoint", &s(&out), "--scene", &s(&scene), "--split", "test", "--out", &s(&poses)]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert!(String::from_utf8_lossy(&r.stdout).contains("median cm"));
+    let file = synth::poses::read_poses(&poses).unwrap();
+    assert!(!file.poses.is_empty());
+    for e in &file.poses {
+        let gt = e.gt_c2w.expect("ground truth filled in");
+        let t = (e.c2w.w_axis.truncate() - gt.w_axis.truncate()).length() * 100.0;
+        assert!((e.t_err_cm.unwrap() - t).abs() < 1e-6, "{}: t error", e.name);
+        assert!((e.r_err_deg.unwrap() - rotation_deg(&e.c2w, &gt)).abs() < 1e-6, "{}: r error", e.name);
+        assert!(e.t_err_cm.unwrap().is_finite() && e.r_err_deg.unwrap().is_finite());
+    }
+    assert!(poses.with_extension("cdf.png").is_file());
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn bad_inputs_are_named_and_write_nothing() {
+    let dir = tmp("bad");
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let missing = dir.join("no-shards");
+    let r = trainer(&["fit", "--shards", &s(&missing), "--out", &s(&dir.join("o"))]);
+    assert!(!r.status.success());
+    assert!(String::from_utf8_lossy(&r.stderr).contains("no-shards"), "{}", String::from_utf8_lossy(&r.stderr));
+    assert!(!dir.join("o").join("checkpoint").exists());
+    let r = trainer(&["eval", "--checkpoint", &s(&dir), "--scene", "x", "--out", &s(&dir.join("p.json"))]);
+    assert!(!r.status.success());
+    assert!(String::from_utf8_lossy(&r.stderr).contains("no trainer checkpoint"), "{}", String::from_utf8_lossy(&r.stderr));
+    assert!(!dir.join("p.json").exists());
+    std::fs::remove_dir_all(&dir).ok();
+}
