@@ -492,9 +492,9 @@ fn sync_dir(dir: &Path) {
 }
 
 fn write_curve(out: &Path, curve: &[CurvePoint]) -> Result<()> {
-    let loss: Vec<(f64, f64)> = curve.iter().map(|c| (c.epoch as f64, c.loss as f64)).collect();
+    let loss: Vec<(f64, f64)> = curve.iter().map(|c| (c.step as f64, c.loss as f64)).collect();
     let mut series = vec![("training loss", loss)];
-    let val: Vec<(f64, f64)> = curve.iter().filter_map(|c| c.val_median_t_cm.map(|t| (c.epoch as f64, t))).collect();
+    let val: Vec<(f64, f64)> = curve.iter().filter_map(|c| c.val_median_t_cm.map(|t| (c.step as f64, t))).collect();
     if !val.is_empty() {
         series.push(("validation median cm", val));
     }
