@@ -99,10 +99,10 @@ pub struct FitArgs {
 #[derive(Clone, Debug, clap::Args, Serialize, Deserialize)]
 pub struct ValidationArgs {
     /// Scene for validation after each epoch (its test split, at most 64 frames).
-    #[arg(long = "val-scene")]
-    pub scene: Option<String>,
-    #[arg(long = "val-data-root", default_value = "data")]
-    pub data_root: PathBuf,
+    #[arg(long)]
+    pub val_scene: Option<String>,
+    #[arg(long, default_value = "data")]
+    pub val_data_root: PathBuf,
 }
 
 /// One point of the training curve.
@@ -222,8 +222,8 @@ fn load_sets(args: &FitArgs) -> Result<(Set, Option<Set>, SceneNorm)> {
 }
 
 fn validation_items(args: &FitArgs, net: &NetConfig, norm: &SceneNorm) -> Result<Vec<Item>> {
-    let Some(scene) = &args.validation.scene else { return Ok(Vec::new()) };
-    let items = eval::dataset_items(scene, &args.validation.data_root, synth::dataset::Split::Test, net, norm)?;
+    let Some(scene) = &args.validation.val_scene else { return Ok(Vec::new()) };
+    let items = eval::dataset_items(scene, &args.validation.val_data_root, synth::dataset::Split::Test, net, norm)?;
     let every = items.len().div_ceil(MAX_VALIDATION_FRAMES).max(1);
     Ok(items.into_iter().step_by(every).collect())
 }

@@ -113,3 +113,12 @@ fn bad_inputs_are_named_and_write_nothing() {
     assert!(!dir.join("p.json").exists());
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn every_subcommand_parses_its_help() {
+    // clap checks argument ids only when a command is built: a clash panics here, not in use.
+    for sub in ["fit", "eval", "bench", "ablate"] {
+        let r = trainer(&[sub, "--help"]);
+        assert!(r.status.success(), "trainer {sub} --help: {}", String::from_utf8_lossy(&r.stderr));
+    }
+}
