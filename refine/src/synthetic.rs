@@ -5,7 +5,6 @@
 
 use glam::{DMat4, DQuat, DVec3};
 use rand::{Rng, SeedableRng};
-use splat::camera::{look_at, Camera};
 use splat::gaussians::{rgb_to_sh_dc, Gaussians};
 
 /// Room half-width (x), half-height (y) and depth (z) in metres; the camera sits at the origin
@@ -53,20 +52,6 @@ pub fn room_scene(spacing: f64, seed: u64) -> Gaussians {
         }
     }
     g
-}
-
-/// A camera at the origin looking at the back wall (focal 0.9 x width).
-pub fn room_camera(width: u32, height: u32) -> Camera {
-    let f = 0.9 * width as f64;
-    Camera {
-        c2w: look_at(DVec3::ZERO, DVec3::new(0.0, 0.0, 1.0), DVec3::new(0.0, -1.0, 0.0)),
-        fx: f,
-        fy: f,
-        cx: 0.5 * width as f64,
-        cy: 0.5 * height as f64,
-        width,
-        height,
-    }
 }
 
 /// `c2w` moved by exactly `t_cm` centimetres (scene units / 100) in a random direction and

@@ -7,7 +7,8 @@ use std::process::Command;
 
 use glam::DMat4;
 use rand::SeedableRng;
-use refine::synthetic::{perturb_pose, room_camera, room_scene};
+use refine::synthetic::{perturb_pose, room_scene};
+use splat::random_scene::default_camera as room_camera;
 use splat::camera::Camera;
 use splat::gpu::GpuContext;
 use splat::render::{RenderOptions, Renderer};

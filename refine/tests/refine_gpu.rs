@@ -5,7 +5,8 @@
 use std::sync::{Mutex, OnceLock};
 
 use rand::SeedableRng;
-use refine::synthetic::{perturb_pose, room_camera, room_scene};
+use refine::synthetic::{perturb_pose, room_scene};
+use splat::random_scene::default_camera as room_camera;
 use refine::{Mode, RefineConfig, Refiner};
 use splat::camera::Camera;
 use splat::gpu::GpuContext;

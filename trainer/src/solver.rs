@@ -180,10 +180,3 @@ pub fn geodesic_b(r_b33: Tensor<3>, gt_b33: Tensor<3>) -> Tensor<1> {
 /// Margin inside [-1, 1] for the geodesic's acos, so its derivative stays finite at zero
 /// error (in f32, 1 - 1e-7 rounds to 1 - 1.2e-7: a dead zone below ~0.03 degrees).
 pub const ACOS_MARGIN: f32 = 1e-7;
-
-/// Angle between two rotations in degrees (DESIGN.md's rotation error).
-pub fn rotation_angle_deg(a: &DMat3, b: &DMat3) -> f64 {
-    let m = a.transpose() * *b;
-    let c = ((m.x_axis.x + m.y_axis.y + m.z_axis.z - 1.0) * 0.5).clamp(-1.0, 1.0);
-    c.acos().to_degrees()
-}
