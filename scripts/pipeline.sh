@@ -1,15 +1,47 @@
 #!/usr/bin/env bash
-# The whole pipeline on the built-in procedural scene, into one run folder (default
-# runs/procedural). Rerunning reuses what is done. Installs lavapipe (Mesa's CPU Vulkan driver)
-# when no Vulkan driver is present.
+# The whole GRLoc pipeline into one run folder; rerunning reuses every stage that finished.
 #
-# make the scene -> initial Gaussians from its depth -> synth fit (FIT_ITERS, default 300) ->
-# synth render (real frames + RENDER_VIEWS perturbed views at 128x96, grid 16) -> trainer fit
-# (GRLoc, TRAIN_EPOCHS) -> trainer eval (test split) -> refine (GRLoc_ref) -> result table.
-# Times on 2 CPU cores with lavapipe are in BENCHMARKS.md (the fit dominates).
+#   scripts/pipeline.sh                          # built-in procedural scene, CPU-sized (~15 min on 2 cores)
+#   scripts/pipeline.sh --scene chess --data-root data      # a 7-Scenes scene on disk
+#   scripts/pipeline.sh --scene KingsCollege --data-root data   # a Cambridge scene on disk
+#
+# Stages: [make the procedural scene] -> synth init -> synth fit -> synth render (real frames +
+# perturbed views into shards) -> trainer fit (GRLoc) -> trainer eval (test split) -> refine
+# (GRLoc_ref) -> result table (`<run>/results.md`, per-stage seconds in `<run>/timings.tsv`).
+#
+# Every size and budget below is an environment variable with its default written once here.
+# The procedural defaults are sized for a 2-core CPU machine with lavapipe; a dataset scene
+# gets the larger defaults of the second block (raise them further on a GPU: the paper trains
+# Swin-V2-L at 256x192 for far longer than a CPU allows).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-run="${1:-runs/procedural}"
+
+scene=procedural
+data_root=""
+run=""
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --scene) scene="$2"; shift 2 ;;
+    --data-root) data_root="$2"; shift 2 ;;
+    --run) run="$2"; shift 2 ;;
+    -h|--help) sed -n '2,16p' "$0"; exit 0 ;;
+    *) echo "pipeline: unknown argument $1 (see --help)" >&2; exit 2 ;;
+  esac
+done
+run="${run:-runs/$scene}"
+
+if [ "$scene" = procedural ]; then
+  : "${SCENE_WIDTH:=160}" "${SCENE_HEIGHT:=120}" "${SCENE_FRAMES:=100}"
+  : "${FIT_INIT_POINTS:=6000}" "${FIT_ITERS:=250}" "${FIT_CAP_MAX:=10000}"
+  : "${RENDER_VIEWS:=200}" "${RENDER_WIDTH:=128}" "${RENDER_HEIGHT:=96}"
+  : "${TRAIN_EPOCHS:=4}" "${TRAIN_BATCH:=4}" "${TRAIN_MAX_SYNTHETIC:=100}" "${TRAIN_BACKBONE:=nano}"
+  : "${EVAL_STRIDE:=4}"
+else
+  : "${FIT_INIT_POINTS:=50000}" "${FIT_ITERS:=3000}" "${FIT_CAP_MAX:=200000}"
+  : "${RENDER_VIEWS:=800}" "${RENDER_WIDTH:=256}" "${RENDER_HEIGHT:=192}"
+  : "${TRAIN_EPOCHS:=30}" "${TRAIN_BATCH:=4}" "${TRAIN_MAX_SYNTHETIC:=0}" "${TRAIN_BACKBONE:=nano}"
+  : "${EVAL_STRIDE:=1}"
+fi
 
 if ! ls /usr/share/vulkan/icd.d/*.json >/dev/null 2>&1 && command -v apt-get >/dev/null; then
   echo "no Vulkan driver found: installing mesa-vulkan-drivers (lavapipe)"
@@ -17,24 +49,58 @@ if ! ls /usr/share/vulkan/icd.d/*.json >/dev/null 2>&1 && command -v apt-get >/d
 fi
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-/var/tmp/grloc-target}"
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
-cargo build -p splat -p synth -p trainer -p refine --locked
-bin="$CARGO_TARGET_DIR/debug"
+# GRLOC_BIN names a folder with built binaries (the workspace test uses it); otherwise build the
+# workspace set, as `cargo test --workspace` builds it: one build of each heavy crate.
+if [ -n "${GRLOC_BIN:-}" ]; then
+  bin="$GRLOC_BIN"
+else
+  cargo build --workspace --bins --locked
+  bin="$CARGO_TARGET_DIR/debug"
+fi
 
 mkdir -p "$run"
-[ -f "$run/scene/scene.json" ] || "$bin/synth" make-scene --out "$run/scene"
-"$bin/synth" info --scene "$run/scene"
-[ -f "$run/init.ply" ] || "$bin/synth" init --scene "$run/scene" --max-points "${FIT_INIT_POINTS:-10000}" --out "$run/init.ply"
-"$bin/splat" info "$run/init.ply"
-iters="${FIT_ITERS:-300}"
-[ -f "$run/fit/scene.ply" ] || "$bin/synth" fit --scene "$run/scene" --init "$run/init.ply" --iters "$iters" \
-  --cap-max "${FIT_CAP_MAX:-20000}" --out "$run/fit"
-"$bin/splat" info "$run/fit/scene.ply"
-"$bin/synth" render --scene "$run/scene" --splat "$run/fit/scene.ply" \
-  --out "$run/shards" --width 128 --height 96 --views "${RENDER_VIEWS:-400}"
-epochs="${TRAIN_EPOCHS:-8}"
-"$bin/trainer" fit --shards "$run/shards" --out "$run/grloc" --epochs "$epochs" --batch-size 4 \
-  --max-synthetic "${TRAIN_MAX_SYNTHETIC:-200}" --val-scene "$run/scene"
-"$bin/trainer" eval --checkpoint "$run/grloc" --scene "$run/scene" --split test --out "$run/grloc/poses.json"
-"$bin/refine" --init "$run/grloc/poses.json" --splat "$run/fit/scene.ply" --scene "$run/scene" \
-  --out "$run/grloc/refined.json"
-echo "done: $run (model $run/fit/scene.ply, shards $run/shards, network $run/grloc, poses $run/grloc/poses.json, refined $run/grloc/refined.json)"
+timings="$run/timings.tsv"
+[ -f "$timings" ] || printf 'stage\tseconds\n' >"$timings"
+
+mkdir -p "$run/.done"
+# stage NAME CMD...: runs CMD unless stage NAME finished in an earlier run, and records its wall
+# time. A stage killed half-way reruns; the commands themselves resume (fit, render, trainer fit).
+stage() {
+  local name="$1"; shift
+  if [ -e "$run/.done/$name" ]; then echo "== $name: done in an earlier run"; return; fi
+  echo "== $name"
+  local t0; t0=$(date +%s.%N)
+  "$@"
+  printf '%s\t%.1f\n' "$name" "$(echo "$(date +%s.%N) - $t0" | bc)" >>"$timings"
+  touch "$run/.done/$name"
+}
+
+if [ "$scene" = procedural ]; then
+  scene_dir="$run/scene"
+  stage make-scene "$bin/synth" make-scene --out "$scene_dir" \
+    --width "$SCENE_WIDTH" --height "$SCENE_HEIGHT" --frames "$SCENE_FRAMES"
+  scene_args=(--scene "$scene_dir")
+else
+  scene_args=(--scene "$scene" --data-root "${data_root:-data}")
+fi
+"$bin/synth" info "${scene_args[@]}"
+
+stage init "$bin/synth" init "${scene_args[@]}" --max-points "$FIT_INIT_POINTS" --out "$run/init.ply"
+stage fit "$bin/synth" fit "${scene_args[@]}" --init "$run/init.ply" \
+  --iters "$FIT_ITERS" --cap-max "$FIT_CAP_MAX" --checkpoint-every 100 --out "$run/fit"
+stage render "$bin/synth" render "${scene_args[@]}" --splat "$run/fit/scene.ply" \
+  --out "$run/shards" --width "$RENDER_WIDTH" --height "$RENDER_HEIGHT" --views "$RENDER_VIEWS"
+val_args=(--val-scene "${scene_args[1]}")
+[ -n "$data_root" ] && val_args+=(--val-data-root "$data_root")
+stage trainer-fit "$bin/trainer" fit --shards "$run/shards" \
+  --out "$run/grloc" --backbone "$TRAIN_BACKBONE" --epochs "$TRAIN_EPOCHS" --batch-size "$TRAIN_BATCH" \
+  --max-synthetic "$TRAIN_MAX_SYNTHETIC" "${val_args[@]}"
+stage trainer-eval "$bin/trainer" eval --checkpoint "$run/grloc" "${scene_args[@]}" \
+  --split test --test-stride "$EVAL_STRIDE" --out "$run/grloc/poses.json"
+stage refine "$bin/refine" --init "$run/grloc/poses.json" --splat "$run/fit/scene.ply" \
+  "${scene_args[@]}" --test-stride "$EVAL_STRIDE" --out "$run/grloc/refined.json"
+
+"$bin/synth" compare "GRLoc=$run/grloc/poses.json" "GRLoc_ref=$run/grloc/refined.json" --out "$run/results.md"
+echo "stage seconds ($timings):"
+column -t "$timings" 2>/dev/null || cat "$timings"
+echo "done: $run (model $run/fit/scene.ply, shards $run/shards, network $run/grloc, results $run/results.md)"

@@ -34,6 +34,31 @@ impl Gray {
         Gray { width: w as usize, height: h as usize, data }
     }
 
+    /// Zero-normalised cross-correlation with `other` (same size) over the pixels where `mask`
+    /// holds; in [-1, 1], NaN when fewer than two pixels or a constant image leave no variance.
+    /// Gain and offset invariant, so exposure differences between render and query cancel.
+    pub fn zncc(&self, other: &Gray, mask: &[bool]) -> f64 {
+        assert_eq!((self.width, self.height), (other.width, other.height), "zncc of different sizes");
+        let (mut n, mut sa, mut sb) = (0.0f64, 0.0f64, 0.0f64);
+        for ((a, b), _) in self.data.iter().zip(&other.data).zip(mask).filter(|(_, m)| **m) {
+            n += 1.0;
+            sa += *a as f64;
+            sb += *b as f64;
+        }
+        if n < 2.0 {
+            return f64::NAN;
+        }
+        let (ma, mb) = (sa / n, sb / n);
+        let (mut ab, mut aa, mut bb) = (0.0f64, 0.0f64, 0.0f64);
+        for ((a, b), _) in self.data.iter().zip(&other.data).zip(mask).filter(|(_, m)| **m) {
+            let (da, db) = (*a as f64 - ma, *b as f64 - mb);
+            ab += da * db;
+            aa += da * da;
+            bb += db * db;
+        }
+        ab / (aa * bb).sqrt()
+    }
+
     #[inline]
     pub fn at(&self, u: usize, v: usize) -> f32 {
         self.data[v * self.width + u]

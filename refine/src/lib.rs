@@ -185,6 +185,19 @@ impl Refiner {
     /// Renders at `cam` and matches the render to `query` (grey, the camera's size).
     pub fn correspondences(&mut self, query: &Gray, cam: &Camera) -> Result<Correspondences> {
         let out = self.render(cam)?;
+        Ok(self.correspondences_in(&out, query, cam))
+    }
+
+    /// How well the render `out` lines up with `query`: ZNCC of their grey values where the
+    /// render is opaque (alpha > [`RefineConfig::min_alpha`]).
+    pub fn alignment(&self, out: &RenderOutput, query: &Gray) -> f64 {
+        let render = Gray::from_rgb_f32(out.width as usize, out.height as usize, &out.rgb);
+        let mask: Vec<bool> = out.alpha.iter().map(|a| *a > self.cfg.min_alpha).collect();
+        render.zncc(query, &mask)
+    }
+
+    /// Matches the render `out` (made at `cam`) to `query` and lifts the render side to 3D.
+    pub fn correspondences_in(&self, out: &RenderOutput, query: &Gray, cam: &Camera) -> Correspondences {
         let mask = liftable_mask(&out, self.cfg.min_alpha, self.cfg.max_depth_jump);
         let render = Gray::from_rgb_f32(out.width as usize, out.height as usize, &out.rgb);
         let matches = match_images(&render, query, Some(&mask), &self.cfg.matcher);
@@ -197,7 +210,7 @@ impl Refiner {
             c.query.push(DVec2::new(m.query[0] as f64, m.query[1] as f64));
             c.render_px.push(px);
         }
-        Ok(c)
+        c
     }
 
     /// Refines `init` (a camera of the query's size) against `query`.
@@ -228,31 +241,48 @@ impl Refiner {
         Ok(out)
     }
 
+    /// Render-match-solve passes. A pass's pose is taken only if its render lines up with the
+    /// query better than the current one ([`Refiner::alignment`]): on an under-fitted model a
+    /// PnP solution with enough inliers can still be worse (seen on the procedural scene: 5 cm
+    /// -> 10.9 cm from a 22 dB model), and the render comparison catches most of those.
     fn refine_matcher(&mut self, query: &::image::RgbImage, init: &Camera) -> Result<Outcome> {
         let gray = Gray::from_rgb8(query);
         let mut cam = *init;
+        let mut render = self.render(&cam)?;
+        let mut score = self.alignment(&render, &gray);
         let mut passes = vec![];
         let mut note = None;
+        let kept = |passes: &Vec<PassReport>, pass: usize| {
+            if passes.is_empty() { "kept the initial pose".to_string() } else { format!("kept pass {pass}'s pose") }
+        };
         for pass in 0..self.cfg.passes.max(1) {
-            let c = self.correspondences(&gray, &cam)?;
+            let c = self.correspondences_in(&render, &gray, &cam);
             let pnp_cfg = PnpConfig { seed: self.cfg.pnp.seed.wrapping_add(pass as u64), ..self.cfg.pnp.clone() };
-            match pnp::solve(&c.world, &c.query, &cam, &pnp_cfg) {
-                Ok(sol) => {
-                    let (step_cm, step_deg) = pose_error(&sol.c2w, &cam.c2w);
-                    passes.push(PassReport { matches: c.world.len(), inliers: sol.inliers.len(), rmse_px: sol.rmse_px, step_cm, step_deg });
-                    cam.c2w = sol.c2w;
-                    if step_cm < self.cfg.converge_cm && step_deg < self.cfg.converge_deg {
-                        break;
-                    }
-                }
+            let sol = match pnp::solve(&c.world, &c.query, &cam, &pnp_cfg) {
+                Ok(sol) => sol,
                 Err(e) => {
-                    note = Some(if passes.is_empty() {
-                        format!("kept the initial pose: {e}")
-                    } else {
-                        format!("pass {} failed ({e}); kept pass {}'s pose", pass + 1, pass)
-                    });
+                    note = Some(if passes.is_empty() { format!("kept the initial pose: {e}") } else { format!("pass {} failed ({e}); {}", pass + 1, kept(&passes, pass)) });
                     break;
                 }
+            };
+            let candidate = Camera { c2w: sol.c2w, ..cam };
+            let candidate_render = self.render(&candidate)?;
+            let candidate_score = self.alignment(&candidate_render, &gray);
+            // NaN (no opaque pixel) never passes this test.
+            if !(candidate_score > score || score.is_nan() && candidate_score.is_finite()) {
+                note = Some(format!(
+                    "{}: pass {}'s pose ({} inliers) lines up worse with the query (render ZNCC {candidate_score:.3} vs {score:.3})",
+                    kept(&passes, pass),
+                    pass + 1,
+                    sol.inliers.len()
+                ));
+                break;
+            }
+            let (step_cm, step_deg) = pose_error(&sol.c2w, &cam.c2w);
+            passes.push(PassReport { matches: c.world.len(), inliers: sol.inliers.len(), rmse_px: sol.rmse_px, step_cm, step_deg });
+            (cam, render, score) = (candidate, candidate_render, candidate_score);
+            if step_cm < self.cfg.converge_cm && step_deg < self.cfg.converge_deg {
+                break;
             }
         }
         Ok(Outcome { c2w: cam.c2w, kept_initial: passes.is_empty(), note, passes, losses: vec![], seconds: 0.0 })

@@ -35,6 +35,9 @@ enum Command {
     Manifest(cli::manifest::Args),
     /// Views per second of `synth render`, rendering and writing timed separately.
     BenchRender(cli::bench_render::Args),
+    /// One result table (median cm/deg, recall) from several poses.json files, as Markdown,
+    /// JSON and an error CDF PNG.
+    Compare(cli::compare::Args),
 }
 
 fn main() -> ExitCode {
@@ -48,6 +51,7 @@ fn main() -> ExitCode {
         Command::Render(a) => cli::render::run(a),
         Command::Manifest(a) => cli::manifest::run(a),
         Command::BenchRender(a) => cli::bench_render::run(a),
+        Command::Compare(a) => cli::compare::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -4,6 +4,7 @@
 
 pub mod bench_render;
 pub mod cameras;
+pub mod compare;
 pub mod fit;
 pub mod info;
 pub mod init;

@@ -1,0 +1,68 @@
+//! `synth compare`: one result table from several poses.json files (e.g. `trainer eval`'s and
+//! `refine`'s), printed and written as Markdown + JSON, with an error CDF PNG of every method.
+//! Errors come from each file's `gt_c2w` (recomputed, not trusted from `t_err_cm`).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use serde::Serialize;
+
+use crate::poses::{format_table, read_poses, summarize, ErrorSummary};
+
+#[derive(Clone, Debug, clap::Args)]
+pub struct Args {
+    /// `METHOD=poses.json`, one per method, in table order (e.g. `GRLoc=poses.json
+    /// GRLoc_ref=refined.json`).
+    #[arg(required = true, value_parser = parse_method)]
+    pub methods: Vec<(String, PathBuf)>,
+    /// Markdown table to write; its JSON goes beside it (`.json`) and the CDF as `.cdf.png`.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+fn parse_method(s: &str) -> Result<(String, PathBuf), String> {
+    match s.split_once('=') {
+        Some((m, p)) if !m.is_empty() && !p.is_empty() => Ok((m.to_string(), PathBuf::from(p))),
+        _ => Err(format!("expected METHOD=poses.json, got {s:?}")),
+    }
+}
+
+/// One table row as written to the JSON.
+#[derive(Debug, Serialize)]
+pub struct Row {
+    pub method: String,
+    pub file: String,
+    #[serde(flatten)]
+    pub summary: ErrorSummary,
+}
+
+pub fn run(args: &Args) -> Result<()> {
+    let mut rows = Vec::new();
+    let mut curves = Vec::new();
+    for (method, path) in &args.methods {
+        let poses = read_poses(path)?;
+        let errors = poses.errors();
+        if errors.is_empty() {
+            bail!("{}: no entry has a ground truth (gt_c2w) to score against", path.display());
+        }
+        rows.push(Row { method: method.clone(), file: path.display().to_string(), summary: summarize(&errors) });
+        curves.push((method.as_str(), errors));
+    }
+    let table = format_table(&rows.iter().map(|r| (r.method.as_str(), &r.summary)).collect::<Vec<_>>());
+    print!("{table}");
+    if let Some(out) = &args.out {
+        write_outputs(out, &table, &rows, &curves)?;
+    }
+    Ok(())
+}
+
+fn write_outputs(out: &Path, table: &str, rows: &[Row], curves: &[(&str, Vec<(f64, f64)>)]) -> Result<()> {
+    let json = serde_json::to_string_pretty(rows).context("serialising the table")?;
+    let json_path = out.with_extension("json");
+    let cdf_path = out.with_extension("cdf.png");
+    splat::output::write_atomic(out, |tmp| std::fs::write(tmp, table).with_context(|| format!("writing {}", tmp.display())))?;
+    splat::output::write_atomic(&json_path, |tmp| std::fs::write(tmp, &json).with_context(|| format!("writing {}", tmp.display())))?;
+    crate::plots::error_cdf_png(&cdf_path, "pose error CDF", curves)?;
+    println!("wrote {}, {} and {}", out.display(), json_path.display(), cdf_path.display());
+    Ok(())
+}

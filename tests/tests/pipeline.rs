@@ -1,0 +1,173 @@
+//! The README's main command, `scripts/pipeline.sh`, end to end on a tiny procedural scene:
+//! make the scene, synth init/fit/render, trainer fit/eval, refine, compare. Every output file
+//! is parsed by the library that owns its format (not by the code that wrote it), the errors
+//! must be finite, a rerun must reuse every stage, and refinement must lower the error.
+//!
+//! The binaries are the workspace's own (`cargo test --workspace` builds them next to this
+//! test); the script is told where they are with `GRLOC_BIN` so that it does not start a nested
+//! cargo build.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use synth::poses::{read_poses, summarize};
+
+/// Small budgets: the whole pipeline in about three minutes on 2 CPU cores with lavapipe. The
+/// fit is the smallest whose renders still give the matcher enough tracks on some frames
+/// (at 128x96 with 24 training images no frame reached 20 inliers).
+const TINY: &[(&str, &str)] = &[
+    ("SCENE_WIDTH", "160"),
+    ("SCENE_HEIGHT", "120"),
+    ("SCENE_FRAMES", "25"),
+    ("FIT_INIT_POINTS", "4000"),
+    ("FIT_ITERS", "200"),
+    ("FIT_CAP_MAX", "6000"),
+    ("RENDER_VIEWS", "8"),
+    ("RENDER_WIDTH", "128"),
+    ("RENDER_HEIGHT", "96"),
+    ("TRAIN_EPOCHS", "1"),
+    ("TRAIN_BATCH", "2"),
+    ("TRAIN_MAX_SYNTHETIC", "8"),
+    ("EVAL_STRIDE", "3"),
+];
+const STAGES: &[&str] = &["make-scene", "init", "fit", "render", "trainer-fit", "trainer-eval", "refine"];
+
+/// `target/<profile>`, where cargo put the workspace binaries.
+fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let dir = exe.parent().and_then(Path::parent).unwrap().to_path_buf();
+    for b in ["synth", "trainer", "refine", "splat"] {
+        assert!(
+            dir.join(b).exists(),
+            "{} missing: run this test with `cargo test --workspace`, which builds every binary",
+            dir.join(b).display()
+        );
+    }
+    dir
+}
+
+fn pipeline(run: &Path) -> String {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/pipeline.sh");
+    let out = Command::new("bash")
+        .arg(&script)
+        .arg("--run")
+        .arg(run)
+        .envs(TINY.iter().copied())
+        .env("GRLOC_BIN", bin_dir())
+        .output()
+        .expect("running scripts/pipeline.sh");
+    let log = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "pipeline failed:\n{log}");
+    log
+}
+
+fn png(path: &Path) {
+    let img = image::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    assert!(img.width() > 0 && img.height() > 0, "{}", path.display());
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+fn check_outputs(run: &Path) {
+    // The scene loads as a dataset.
+    let ds = synth::dataset::Dataset::load(&run.join("scene"), &synth::dataset::LoadOptions::default())
+        .expect("the generated scene loads");
+    let test_frames = ds.frames(synth::dataset::Split::Test).len();
+    // Gaussians: both PLYs load and hold finite parameters.
+    for ply in ["init.ply", "fit/scene.ply"] {
+        let g = splat::ply::read_ply(&run.join(ply)).unwrap_or_else(|e| panic!("{ply}: {e}"));
+        assert!(g.len() > 0 && g.means.iter().flatten().all(|m| m.is_finite()), "{ply}");
+    }
+    // Shards: complete, sizes and sha256 as listed, every sample readable.
+    let shards = run.join("shards");
+    let m = synth::shard::manifest::read_manifest(&shards).unwrap();
+    m.check_complete(&shards.join("manifest.json")).unwrap();
+    m.check_files(&shards, true).unwrap();
+    let synthetic = synth::shard::load_samples(&shards, synth::shard::Domain::Synthetic, true).unwrap();
+    assert_eq!(synthetic.len(), 8);
+    png(&shards.join("contact-sheet.png"));
+    // Network: training curve, eval poses.
+    let curve = json(&run.join("grloc/curve.json"));
+    assert!(!curve.as_array().unwrap().is_empty());
+    png(&run.join("grloc/curve.png"));
+    let net = read_poses(&run.join("grloc/poses.json")).unwrap();
+    let refined = read_poses(&run.join("grloc/refined.json")).unwrap();
+    let expected = test_frames.div_ceil(3);
+    for (name, p) in [("poses.json", &net), ("refined.json", &refined)] {
+        let e = p.errors();
+        assert_eq!(e.len(), expected, "{name}: one scored entry per 3rd test frame");
+        assert!(e.iter().all(|(t, r)| t.is_finite() && r.is_finite()), "{name}: {e:?}");
+    }
+    // Refinement keeps the network's pose where it cannot do better: never much worse.
+    let (before, after) = (summarize(&net.errors()), summarize(&refined.errors()));
+    assert!(after.median_t_cm <= 1.1 * before.median_t_cm, "{before:?} -> {after:?}");
+    // Result table: both methods, medians equal to an independent summary of the files.
+    let rows = json(&run.join("results.json"));
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    for (row, s) in rows.iter().zip([before, after]) {
+        let t = row["median_t_cm"].as_f64().unwrap();
+        assert!((t - s.median_t_cm).abs() < 1e-9, "{row} vs {s:?}");
+    }
+    assert!(std::fs::read_to_string(run.join("results.md")).unwrap().contains("| GRLoc_ref |"));
+    png(&run.join("results.cdf.png"));
+    let timings = std::fs::read_to_string(run.join("timings.tsv")).unwrap();
+    for s in STAGES {
+        assert!(timings.lines().any(|l| l.split('\t').next() == Some(s)), "{s} missing from timings.tsv:\n{timings}");
+    }
+}
+
+#[test]
+fn pipeline_end_to_end_on_a_tiny_procedural_scene() {
+    let run = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("e2e-pipeline");
+    let _ = std::fs::remove_dir_all(&run);
+    pipeline(&run);
+    check_outputs(&run);
+
+    // A rerun reuses every stage and reproduces the same table.
+    let table = std::fs::read(run.join("results.md")).unwrap();
+    let log = pipeline(&run);
+    for s in STAGES {
+        assert!(log.contains(&format!("== {s}: done in an earlier run")), "{s} reran:\n{log}");
+    }
+    assert_eq!(std::fs::read(run.join("results.md")).unwrap(), table);
+
+    // Refinement lowers the error from a start inside its basin. The network above is metres
+    // off (a few training steps), which no render-and-match recovers from, so the start here is
+    // the ground truth of every 2nd training frame moved 5 cm and turned 2 degrees, refined
+    // against the same fitted model by the same CLI. This small model (~22 dB, 200 steps)
+    // gives >= 20 inliers on only some frames (6 of 26 when this test was written) and its
+    // rendered depth is ~7 cm off, so the lifted points move the translation both ways (mean
+    // 5.000 -> 4.6..5.06 cm over runs) while the rotation improves on every refined frame. So:
+    // frames without enough inliers keep their start exactly, the mean rotation error falls, and
+    // the mean translation error may not grow by more than 5 %. (With the 320x240, 20k-Gaussian
+    // model of BENCHMARKS.md the same start falls to 4.3 cm / 1.46 deg median.)
+    let out = run.join("perturbed.json");
+    let status = Command::new(bin_dir().join("refine"))
+        .args(["--perturb-from-gt", "5", "2", "--split", "train", "--train-stride", "2", "--examples", "0"])
+        .arg("--splat")
+        .arg(run.join("fit/scene.ply"))
+        .arg("--scene")
+        .arg(run.join("scene"))
+        .arg("--out")
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let start = read_poses(&out.with_extension("init.json")).unwrap();
+    let end = read_poses(&out).unwrap();
+    let (e0, e1) = (start.errors(), end.errors());
+    assert_eq!(e0.len(), e1.len());
+    assert!(e0.iter().all(|(t, r)| (t - 5.0).abs() < 1e-6 && (r - 2.0).abs() < 1e-6), "{e0:?}");
+    let kept: Vec<bool> = end.poses.iter().zip(&start.poses).map(|(a, b)| a.c2w == b.c2w).collect();
+    assert!(kept.iter().any(|k| !k), "no frame was refined: {e1:?}");
+    let mean = |e: &[(f64, f64)]| {
+        let n = e.len() as f64;
+        (e.iter().map(|x| x.0).sum::<f64>() / n, e.iter().map(|x| x.1).sum::<f64>() / n)
+    };
+    let ((t0, r0), (t1, r1)) = (mean(&e0), mean(&e1));
+    assert!(r1 < r0 && t1 < 1.05 * t0, "mean error {t0:.3} cm {r0:.3} deg -> {t1:.3} cm {r1:.3} deg");
+}
