@@ -242,6 +242,8 @@ pub fn line_chart_png(path: &Path, title: &str, y_label: &str, series: &[(&str, 
 
 /// Size of a bar-chart PNG (two panels side by side).
 pub const BAR_SIZE: (u32, u32) = (1200, 500);
+/// Gap on each side of a bar, pixels.
+const BAR_GAP_PX: u32 = 8;
 
 /// Two bar panels, translation (cm) and rotation (deg), one bar per row of `rows`
 /// (`(label, t_cm, r_deg)`), e.g. an ablation table; labels are drawn under the bars.
@@ -265,19 +267,27 @@ pub fn bar_pairs_png(path: &Path, title: &str, rows: &[(String, f64, f64)]) -> R
             if text {
                 builder.caption(unit, ("sans-serif", 18)).x_label_area_size(40).y_label_area_size(60);
             }
-            let mut chart = builder.build_cartesian_2d(0.0..rows.len() as f64, 0.0..top).map_err(plot_err)?;
+            // Segmented x axis: one segment per row, its label at the segment's centre.
+            let mut chart = builder.build_cartesian_2d((0..rows.len()).into_segmented(), 0.0..top).map_err(plot_err)?;
             let labels: Vec<String> = rows.iter().map(|r| r.0.clone()).collect();
-            let formatter = |x: &f64| labels.get(x.floor() as usize).cloned().unwrap_or_default();
+            let formatter = |x: &SegmentValue<usize>| match x {
+                SegmentValue::CenterOf(i) => labels.get(*i).cloned().unwrap_or_default(),
+                _ => String::new(),
+            };
             let mut mesh = chart.configure_mesh();
             mesh.disable_x_mesh();
             if text {
-                mesh.x_labels(rows.len()).x_label_formatter(&formatter);
+                mesh.x_labels(rows.len() + 1).x_label_formatter(&formatter);
             } else {
                 mesh.x_labels(0).y_labels(0);
             }
             mesh.draw().map_err(plot_err)?;
             chart
-                .draw_series(values.iter().enumerate().map(|(i, v)| Rectangle::new([(i as f64 + 0.15, 0.0), (i as f64 + 0.85, *v)], colour(i).filled())))
+                .draw_series(values.iter().enumerate().map(|(i, v)| {
+                    let mut bar = Rectangle::new([(SegmentValue::Exact(i), 0.0), (SegmentValue::Exact(i + 1), *v)], colour(i).filled());
+                    bar.set_margin(0, 0, BAR_GAP_PX, BAR_GAP_PX);
+                    bar
+                }))
                 .map_err(plot_err)?;
         }
         root.present().map_err(plot_err)?;

@@ -39,4 +39,21 @@ impl BackendKind {
     pub fn train_device(&self) -> Result<Device, String> {
         Ok(self.device()?.autodiff())
     }
+
+    /// Training devices for data-parallel training (`--devices 0,1,..`): wgpu's discrete GPUs
+    /// by index; an empty list is the backend's default device. The CPU backends are one
+    /// device each (they already spread over every core), so they take no list.
+    pub fn train_devices(&self, indices: &[usize]) -> Result<Vec<Device>, String> {
+        if indices.is_empty() {
+            return Ok(vec![self.train_device()?]);
+        }
+        match self {
+            #[cfg(feature = "wgpu")]
+            BackendKind::Wgpu => Ok(indices.iter().map(|&i| Device::wgpu(burn::tensor::DeviceKind::DiscreteGpu(i)).autodiff()).collect()),
+            other => Err(format!(
+                "--devices picks GPUs of the wgpu backend; {other:?} is one CPU device (it already uses every core){}",
+                if cfg!(feature = "wgpu") { "" } else { ", and this build has no wgpu (rebuild with `--features wgpu`)" }
+            )),
+        }
+    }
 }

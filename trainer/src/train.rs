@@ -15,7 +15,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use burn::module::Module;
-use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{AdamWConfig, GradientsAccumulator, GradientsParams, ModuleOptimizer};
 use burn::store::ModuleRecord;
 use burn::tensor::{Device, Tensor};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -91,6 +91,12 @@ pub struct FitArgs {
     pub seed: u64,
     #[arg(long, value_enum, default_value = "flex")]
     pub backend: BackendKind,
+    /// Data-parallel training over these GPUs (wgpu backend, discrete GPU indexes, e.g.
+    /// `--devices 0,1,2,3`): each step's batch is split between them and their gradients
+    /// summed on the first. Empty: the backend's default device.
+    #[arg(long, value_delimiter = ',')]
+    #[serde(default)]
+    pub devices: Vec<usize>,
     /// Dataset whose test split is the validation set (optional), e.g. the scene folder.
     #[command(flatten)]
     pub validation: ValidationArgs,
@@ -135,14 +141,15 @@ pub const MODEL_FILE: &str = "model.bpk";
 const OPTIM_FILE: &str = "optim.bpk";
 
 /// The training state between epochs.
-struct State {
-    net: GrlocNet,
-    optim: ModuleOptimizer,
-    meta: CheckpointMeta,
+pub struct State {
+    pub net: GrlocNet,
+    pub optim: ModuleOptimizer,
+    pub meta: CheckpointMeta,
 }
 
 pub fn run(args: &FitArgs) -> Result<()> {
-    let device = args.backend.train_device().map_err(anyhow::Error::msg)?;
+    let devices = args.backend.train_devices(&args.devices).map_err(anyhow::Error::msg)?;
+    let device = devices[0].clone();
     let (real, synthetic, norm) = load_sets(args)?;
     let net_config = NetConfig::new(args.variant, &args.backbone, real.grid, real.width, real.height)
         .map_err(|e| anyhow::anyhow!("{}: {e}", args.shards.display()))?;
@@ -153,7 +160,7 @@ pub fn run(args: &FitArgs) -> Result<()> {
     let bar = progress_bar(total_steps as u64, state.meta.step as u64);
     let start = Instant::now();
     for epoch in state.meta.epochs_done..args.epochs {
-        let loss = train_epoch(args, &mut state, &real, synthetic.as_ref(), epoch, total_steps, &device, &bar)?;
+        let loss = train_epoch(args, &mut state, &real, synthetic.as_ref(), epoch, total_steps, &devices, &bar)?;
         let (val_t, val_r) = validate(&state, &validation, &device);
         say(&bar, format!(
             "epoch {:>3}/{}: loss {:.4}{}",
@@ -291,7 +298,7 @@ pub fn batch_terms(pred: &Prediction, tg: &Targets, grid: usize, p: u32, sw: Los
 }
 
 #[allow(clippy::too_many_arguments)]
-fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<&Set>, epoch: usize, total_steps: usize, device: &Device, bar: &ProgressBar) -> Result<(f32, Vec<(String, f32)>)> {
+fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<&Set>, epoch: usize, total_steps: usize, devices: &[Device], bar: &ProgressBar) -> Result<(f32, Vec<(String, f32)>)> {
     let mut rng = rand_pcg::Pcg64::seed_from_u64(args.seed.wrapping_add(epoch as u64));
     let mut real_order: Vec<usize> = (0..real.items.len()).collect();
     real_order.shuffle(&mut rng);
@@ -329,15 +336,9 @@ fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<
             }
             None => items.extend(chunk.iter().map(|&i| &real.items[i])),
         }
-        let (images, targets) = data::batch(&items, &norm, device);
-        let pred = state.net.forward(images, lambda);
-        let (total, logged) = step_loss(&mut state.meta.weights, &pred, &targets, &items, real.grid, p, sw, norm.scale, args)?;
-        let value = loss::scalar(&total);
-        if !value.is_finite() {
-            bail!("epoch {}: the loss became {value} at step {} (weighted terms {logged:?})", epoch + 1, state.meta.step);
-        }
-        let grads = GradientsParams::from_grads(total.backward(), &state.net);
-        state.net = state.optim.step(lr, state.net.clone(), grads);
+        let ctx = StepContext { lambda, grid: real.grid, p, sw, norm, args };
+        let (value, logged) = optimisation_step(state, &items, n_main, devices, lr, &ctx)
+            .with_context(|| format!("epoch {}, step {}", epoch + 1, state.meta.step))?;
         state.meta.step += 1;
         loss_sum += value;
         count += 1;
@@ -349,6 +350,109 @@ fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<
         }
     }
     Ok((loss_sum / count.max(1) as f32, last_terms))
+}
+
+/// What one optimisation step needs besides the model and the batch.
+pub struct StepContext<'a> {
+    /// Gradient reversal strength.
+    pub lambda: f32,
+    pub grid: usize,
+    /// Exponent of the Lp terms (1 in warm-up, then 2).
+    pub p: u32,
+    pub sw: LossSwitches,
+    pub norm: SceneNorm,
+    pub args: &'a FitArgs,
+}
+
+/// One AdamW step on `items` (`[main.., real..]`: the first `n_main` are the synthetic batch,
+/// or all of it without synthetic data, then as many real ones), data parallel over `devices`
+/// as burn-train's multi-device strategy: shard k (a contiguous share of the synthetic part and
+/// the same share of the real part, so each shard holds both domains) runs forward and backward
+/// on `devices[k]` with its own fork of the model, its loss weighted by its share of the batch,
+/// so the summed gradient is the whole batch's (every term is a mean over samples); the
+/// gradients are moved to `devices[0]`, summed, and the optimizer steps there. Adaptive loss
+/// weights seen for the first time are taken from shard 0. Returns the batch loss and the
+/// logged weighted terms (shard 0's).
+pub fn optimisation_step(state: &mut State, items: &[&Item], n_main: usize, devices: &[Device], lr: f64, ctx: &StepContext) -> Result<(f32, Vec<(String, f32)>)> {
+    anyhow::ensure!(!devices.is_empty(), "no training device");
+    let k = devices.len().min(n_main).max(1);
+    if k == 1 {
+        let (images, targets) = data::batch(items, &ctx.norm, &devices[0]);
+        let pred = state.net.forward(images, ctx.lambda);
+        let (total, logged) = step_loss(&mut state.meta.weights, &pred, &targets, items, ctx.grid, ctx.p, ctx.sw, ctx.norm.scale, ctx.args)?;
+        let value = check_finite(loss::scalar(&total), &logged)?;
+        let grads = GradientsParams::from_grads(total.backward(), &state.net);
+        state.net = state.optim.step(lr, state.net.clone(), grads);
+        return Ok((value, logged));
+    }
+    let shards = shard_items(items, n_main, k);
+    let results: Vec<Result<ShardOutput>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = shards
+            .iter()
+            .zip(devices)
+            .map(|(shard, device)| {
+                let (net, mut weights) = (state.net.clone(), state.meta.weights.clone());
+                let share = shard.main as f32 / n_main as f32;
+                scope.spawn(move || -> Result<ShardOutput> {
+                    let net = net.fork(device);
+                    let (images, targets) = data::batch(&shard.items, &ctx.norm, device);
+                    let pred = net.forward(images, ctx.lambda);
+                    let (total, logged) = step_loss(&mut weights, &pred, &targets, &shard.items, ctx.grid, ctx.p, ctx.sw, ctx.norm.scale, ctx.args)?;
+                    let value = check_finite(loss::scalar(&total), &logged)?;
+                    let grads = GradientsParams::from_grads(total.mul_scalar(share).backward(), &net);
+                    Ok(ShardOutput { grads: grads.to_device(&devices[0], &net), value: value * share, logged, weights })
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a training worker panicked")))).collect()
+    });
+    let mut accumulator = GradientsAccumulator::<GrlocNet>::new();
+    let (mut value, mut first) = (0.0f32, None);
+    for r in results {
+        let out = r?;
+        value += out.value;
+        accumulator.accumulate(&state.net, out.grads);
+        first.get_or_insert((out.logged, out.weights));
+    }
+    let (logged, weights) = first.expect("k >= 2 shards");
+    state.meta.weights = weights;
+    state.net = state.optim.step(lr, state.net.clone(), accumulator.grads());
+    Ok((value, logged))
+}
+
+struct Shard<'a> {
+    items: Vec<&'a Item>,
+    /// How many of `items` belong to the main (synthetic) part.
+    main: usize,
+}
+
+struct ShardOutput {
+    grads: GradientsParams,
+    value: f32,
+    logged: Vec<(String, f32)>,
+    weights: AdaptiveWeights,
+}
+
+/// `k` shards of `[main.., real..]`, each a contiguous share of both parts, domains in order.
+fn shard_items<'a>(items: &[&'a Item], n_main: usize, k: usize) -> Vec<Shard<'a>> {
+    let (main, real) = items.split_at(n_main);
+    (0..k)
+        .map(|s| {
+            let (a, b) = (s * n_main / k, (s + 1) * n_main / k);
+            let mut shard: Vec<&Item> = main[a..b].to_vec();
+            if !real.is_empty() {
+                shard.extend_from_slice(&real[a * real.len() / n_main..b * real.len() / n_main]);
+            }
+            Shard { items: shard, main: b - a }
+        })
+        .collect()
+}
+
+fn check_finite(value: f32, logged: &[(String, f32)]) -> Result<f32> {
+    if !value.is_finite() {
+        bail!("the loss became {value} (weighted terms {logged:?})");
+    }
+    Ok(value)
 }
 
 /// Total loss of a mixed batch: per-domain terms (adaptive weights), then the domain BCE.

@@ -1,0 +1,108 @@
+//! Data-parallel training (`trainer fit --devices`): a batch split over two model forks gives
+//! the same gradient as the whole batch on one (the oracle: the single-device step). Runs on
+//! the flex CPU device twice, which exercises the sharding, loss weighting, fork, device move
+//! and accumulation of the multi-GPU path; only the GPUs themselves are left out.
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::optim::SgdConfig;
+use burn::tensor::Tensor;
+use clap::Parser;
+use glam::{DMat4, DQuat, DVec3};
+use rand::{Rng, SeedableRng};
+use splat::camera::Camera;
+use synth::shard::Domain;
+use trainer::data::{self, Item, SceneNorm};
+use trainer::loss::AdaptiveWeights;
+use trainer::model::{GrlocNet, NetConfig, Variant};
+use trainer::train::{self, CheckpointMeta, FitArgs, State, StepContext};
+
+const SIZE: usize = 32;
+const GRID: usize = 4;
+
+#[derive(Parser)]
+struct Cli {
+    #[command(flatten)]
+    fit: FitArgs,
+}
+
+fn items() -> (Vec<Item>, SceneNorm) {
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(11);
+    let poses: Vec<DMat4> = (0..8)
+        .map(|_| {
+            let q = DQuat::from_euler(glam::EulerRot::YXZ, rng.random_range(-0.6..0.6), rng.random_range(-0.2..0.2), 0.0);
+            DMat4::from_rotation_translation(q, DVec3::new(rng.random_range(-0.5..0.5), 0.1, rng.random_range(-0.5..0.5)))
+        })
+        .collect();
+    let norm = SceneNorm::from_centres(poses.iter().map(|p| p.w_axis.truncate()));
+    let items = poses
+        .iter()
+        .enumerate()
+        .map(|(i, c2w)| {
+            let rgb = image::RgbImage::from_fn(SIZE as u32, SIZE as u32, |_, _| image::Rgb([rng.random(), rng.random(), rng.random()]));
+            let camera = Camera { c2w: *c2w, fx: 30.0, fy: 30.0, cx: 16.0, cy: 16.0, width: SIZE as u32, height: SIZE as u32 };
+            // [synthetic x4, real x4], the layout a training batch has.
+            let domain = if i < 4 { Domain::Synthetic } else { Domain::Real };
+            data::item_from_frame(&format!("f{i}"), domain, &rgb, &camera, GRID, &norm)
+        })
+        .collect();
+    (items, norm)
+}
+
+/// Every float parameter, flattened in visiting order.
+struct Flatten(Vec<f32>);
+impl ModuleVisitor for Flatten {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        self.0.extend(param.val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap());
+    }
+}
+fn flatten(net: &GrlocNet) -> Vec<f32> {
+    let mut v = Flatten(Vec::new());
+    net.visit(&mut v);
+    v.0
+}
+
+fn state(net: GrlocNet, config: &NetConfig, norm: SceneNorm, weights: AdaptiveWeights) -> State {
+    let meta = CheckpointMeta { net: config.clone(), norm, epochs_done: 0, step: 0, weights, curve: vec![], run_key: String::new() };
+    // Plain SGD (no momentum): the parameter change is exactly -lr * gradient.
+    State { net, optim: SgdConfig::new().init(), meta }
+}
+
+#[test]
+fn two_shards_give_the_whole_batch_gradient() {
+    let (items, norm) = items();
+    let refs: Vec<&Item> = items.iter().collect();
+    let device = burn::tensor::Device::flex().autodiff();
+    device.seed(1);
+    let config = NetConfig::new(Variant::Grloc, "nano", GRID, SIZE, SIZE).unwrap();
+    let args = Cli::parse_from(["fit", "--shards", "unused", "--out", "unused"]).fit;
+    let ctx = StepContext { lambda: 0.5, grid: GRID, p: 2, sw: train::switches(Variant::Grloc), norm, args: &args };
+
+    // A first step sets the adaptive loss weights (from its whole batch), so both runs below
+    // weigh the terms the same way.
+    let mut s0 = state(config.init(&device), &config, norm, AdaptiveWeights::default());
+    train::optimisation_step(&mut s0, &refs, 4, &[device.clone()], 1e-3, &ctx).unwrap();
+    let before = flatten(&s0.net);
+
+    let lr = 1.0;
+    let mut one = state(s0.net.clone(), &config, norm, s0.meta.weights.clone());
+    let (loss_one, _) = train::optimisation_step(&mut one, &refs, 4, &[device.clone()], lr, &ctx).unwrap();
+    let mut two = state(s0.net.clone(), &config, norm, s0.meta.weights.clone());
+    let (loss_two, _) = train::optimisation_step(&mut two, &refs, 4, &[device.clone(), device.clone()], lr, &ctx).unwrap();
+
+    assert!((loss_one - loss_two).abs() <= 1e-4 * loss_one.abs(), "loss {loss_one} vs {loss_two}");
+    let (a, b) = (flatten(&one.net), flatten(&two.net));
+    assert_eq!(a.len(), before.len());
+    let grad_a: Vec<f32> = a.iter().zip(&before).map(|(x, y)| y - x).collect();
+    let grad_b: Vec<f32> = b.iter().zip(&before).map(|(x, y)| y - x).collect();
+    let scale = grad_a.iter().fold(0.0f32, |m, g| m.max(g.abs()));
+    assert!(scale > 0.0, "no gradient at all");
+    let worst = grad_a.iter().zip(&grad_b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+    assert!(worst <= 1e-3 * scale, "largest gradient difference {worst:e} (largest gradient {scale:e})");
+    // And the shards did split the batch: one shard alone gives a different gradient.
+    let mut half = state(s0.net.clone(), &config, norm, s0.meta.weights.clone());
+    let half_refs = [refs[0], refs[1], refs[4], refs[5]];
+    train::optimisation_step(&mut half, &half_refs, 2, &[device.clone()], lr, &ctx).unwrap();
+    let grad_h: Vec<f32> = flatten(&half.net).iter().zip(&before).map(|(x, y)| y - x).collect();
+    let differs = grad_a.iter().zip(&grad_h).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+    eprintln!("gradient: largest {scale:e}, two shards vs one differ by {worst:e}, half the batch by {differs:e}");
+    assert!(differs > 100.0 * worst.max(1e-9), "half the batch gives the same gradient ({differs:e})");
+}
