@@ -6,45 +6,19 @@ use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::SgdConfig;
 use burn::tensor::Tensor;
 use clap::Parser;
-use glam::{DMat4, DQuat, DVec3};
-use rand::{Rng, SeedableRng};
-use splat::camera::Camera;
 use synth::shard::Domain;
-use trainer::data::{self, Item, SceneNorm};
+use trainer::data::{Item, SceneNorm};
 use trainer::loss::AdaptiveWeights;
 use trainer::model::{GrlocNet, NetConfig, Variant};
 use trainer::train::{self, CheckpointMeta, FitArgs, State, StepContext};
 
-const SIZE: usize = 32;
-const GRID: usize = 4;
+mod common;
+use common::{random_items, GRID, SIZE};
 
 #[derive(Parser)]
 struct Cli {
     #[command(flatten)]
     fit: FitArgs,
-}
-
-fn items() -> (Vec<Item>, SceneNorm) {
-    let mut rng = rand_pcg::Pcg64::seed_from_u64(11);
-    let poses: Vec<DMat4> = (0..8)
-        .map(|_| {
-            let q = DQuat::from_euler(glam::EulerRot::YXZ, rng.random_range(-0.6..0.6), rng.random_range(-0.2..0.2), 0.0);
-            DMat4::from_rotation_translation(q, DVec3::new(rng.random_range(-0.5..0.5), 0.1, rng.random_range(-0.5..0.5)))
-        })
-        .collect();
-    let norm = SceneNorm::from_centres(poses.iter().map(|p| p.w_axis.truncate()));
-    let items = poses
-        .iter()
-        .enumerate()
-        .map(|(i, c2w)| {
-            let rgb = image::RgbImage::from_fn(SIZE as u32, SIZE as u32, |_, _| image::Rgb([rng.random(), rng.random(), rng.random()]));
-            let camera = Camera { c2w: *c2w, fx: 30.0, fy: 30.0, cx: 16.0, cy: 16.0, width: SIZE as u32, height: SIZE as u32 };
-            // [synthetic x4, real x4], the layout a training batch has.
-            let domain = if i < 4 { Domain::Synthetic } else { Domain::Real };
-            data::item_from_frame(&format!("f{i}"), domain, &rgb, &camera, GRID, &norm)
-        })
-        .collect();
-    (items, norm)
 }
 
 /// Every float parameter, flattened in visiting order.
@@ -68,7 +42,9 @@ fn state(net: GrlocNet, config: &NetConfig, norm: SceneNorm, weights: AdaptiveWe
 
 #[test]
 fn two_shards_give_the_whole_batch_gradient() {
-    let (items, norm) = items();
+    // [synthetic x4, real x4], the layout of a training batch.
+    let domains = [[Domain::Synthetic; 4], [Domain::Real; 4]].concat();
+    let (items, norm) = random_items(11, &domains);
     let refs: Vec<&Item> = items.iter().collect();
     let device = burn::tensor::Device::flex().autodiff();
     device.seed(1);

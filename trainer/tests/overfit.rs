@@ -1,42 +1,18 @@
 //! The whole training path (network, solvers, losses, adaptive weights, AdamW, inference)
 //! overfits a handful of samples to near-zero pose error.
 use burn::optim::{AdamWConfig, GradientsParams};
-use glam::{DMat4, DQuat, DVec3};
-use rand::{Rng, SeedableRng};
-use splat::camera::Camera;
 use synth::shard::Domain;
-use trainer::data::{self, Item, SceneNorm};
+use trainer::data::{self, Item};
 use trainer::loss::AdaptiveWeights;
 use trainer::model::{NetConfig, Variant};
 use trainer::train;
 
-const SIZE: usize = 32;
-const GRID: usize = 4;
-
-fn items(n: usize) -> (Vec<Item>, SceneNorm) {
-    let mut rng = rand_pcg::Pcg64::seed_from_u64(3);
-    let poses: Vec<DMat4> = (0..n)
-        .map(|_| {
-            let q = DQuat::from_euler(glam::EulerRot::YXZ, rng.random_range(-0.6..0.6), rng.random_range(-0.2..0.2), rng.random_range(-0.1..0.1));
-            DMat4::from_rotation_translation(q, DVec3::new(rng.random_range(-0.5..0.5), rng.random_range(-0.2..0.2), rng.random_range(-0.5..0.5)))
-        })
-        .collect();
-    let norm = SceneNorm::from_centres(poses.iter().map(|p| p.w_axis.truncate()));
-    let items = poses
-        .iter()
-        .enumerate()
-        .map(|(i, c2w)| {
-            let rgb = image::RgbImage::from_fn(SIZE as u32, SIZE as u32, |_, _| image::Rgb([rng.random(), rng.random(), rng.random()]));
-            let camera = Camera { c2w: *c2w, fx: 30.0, fy: 30.0, cx: 16.0, cy: 16.0, width: SIZE as u32, height: SIZE as u32 };
-            data::item_from_frame(&format!("f{i}"), Domain::Real, &rgb, &camera, GRID, &norm)
-        })
-        .collect();
-    (items, norm)
-}
+mod common;
+use common::{random_items, GRID, SIZE};
 
 #[test]
 fn a_tiny_model_overfits_a_handful_of_samples() {
-    let (items, norm) = items(4);
+    let (items, norm) = random_items(3, &[Domain::Real; 4]);
     let device = burn::tensor::Device::flex().autodiff();
     device.seed(0);
     let config = NetConfig::new(Variant::Grloc, "nano", GRID, SIZE, SIZE).unwrap();
