@@ -56,9 +56,18 @@ section "splat: forward render per stage (ms)" "$bin/splat" bench --counts $SPLA
 section "splat: one training iteration per stage (ms), 320x240" "$bin/splat" bench-train --counts $TRAIN_COUNTS --frames 2 --json "$out/splat-train.json"
 section "synth render on the pipeline's fitted model" "$bin/synth" bench-render --scene "$run/scene" \
   --splat "$run/fit/scene.ply" --views 24 --json "$out/synth-render.json"
+# TRAINER_BACKENDS: those compiled into the trainer binary (`flex`; `wgpu`, `ndarray` with the
+# cargo features of the same names). wgpu runs twice: the first run tunes its kernels (its
+# "first step" is the cold start), the second reads them from cubecl's cache (target/environment/).
 for backend in $TRAINER_BACKENDS; do
-  section "trainer ($backend): step (batch 8) and batch-1 inference, nano, 128x96" "$bin/trainer" bench \
-    --backbone nano --width 128 --height 96 --backend "$backend" --reps 3 --warmup 1 --json "$out/trainer-$backend.json"
+  runs=1
+  [ "$backend" = wgpu ] && runs=2
+  for r in $(seq "$runs"); do
+    label="$backend"
+    [ "$runs" = 2 ] && label="$backend, run $r of 2"
+    section "trainer ($label): step (batch 8) and batch-1 inference, nano, 128x96" "$bin/trainer" bench \
+      --backbone nano --width 128 --height 96 --backend "$backend" --reps 3 --warmup 1 --json "$out/trainer-$backend-$r.json"
+  done
 done
 section "refine from GT + 5 cm / 2 deg (every 4th test frame)" "$bin/refine" --perturb-from-gt 5 2 \
   --splat "$run/fit/scene.ply" --scene "$run/scene" --test-stride 4 --examples 0 --out "$out/refine-perturbed.json"

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The whole GRLoc pipeline into one run folder; rerunning reuses every stage that finished.
 #
-#   scripts/pipeline.sh                          # built-in procedural scene, CPU-sized (~15 min on 2 cores)
+#   scripts/pipeline.sh                          # built-in procedural scene, CPU-sized (< 15 min on 2 cores)
 #   scripts/pipeline.sh --scene chess --data-root data      # a 7-Scenes scene on disk
 #   scripts/pipeline.sh --scene KingsCollege --data-root data   # a Cambridge scene on disk
 #
@@ -32,9 +32,9 @@ run="${run:-runs/$scene}"
 
 if [ "$scene" = procedural ]; then
   : "${SCENE_WIDTH:=160}" "${SCENE_HEIGHT:=120}" "${SCENE_FRAMES:=100}"
-  : "${FIT_INIT_POINTS:=6000}" "${FIT_ITERS:=250}" "${FIT_CAP_MAX:=10000}"
-  : "${RENDER_VIEWS:=200}" "${RENDER_WIDTH:=128}" "${RENDER_HEIGHT:=96}"
-  : "${TRAIN_EPOCHS:=4}" "${TRAIN_BATCH:=4}" "${TRAIN_MAX_SYNTHETIC:=100}" "${TRAIN_BACKBONE:=nano}"
+  : "${FIT_INIT_POINTS:=6000}" "${FIT_ITERS:=400}" "${FIT_CAP_MAX:=10000}"
+  : "${RENDER_VIEWS:=400}" "${RENDER_WIDTH:=128}" "${RENDER_HEIGHT:=96}"
+  : "${TRAIN_EPOCHS:=6}" "${TRAIN_BATCH:=4}" "${TRAIN_MAX_SYNTHETIC:=200}" "${TRAIN_BACKBONE:=nano}"
   : "${EVAL_STRIDE:=4}"
 else
   : "${FIT_INIT_POINTS:=50000}" "${FIT_ITERS:=3000}" "${FIT_CAP_MAX:=200000}"

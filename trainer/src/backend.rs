@@ -4,14 +4,24 @@
 //! * `flex`: burn's pure-Rust CPU backend, the CPU default (fastest CPU backend measured, see
 //!   BENCHMARKS.md).
 //! * `wgpu`: burn-wgpu (any Vulkan/Metal/DX12 GPU, and lavapipe), compiled in with the cargo
-//!   feature `wgpu`. Its autotune cache lives in [`CACHE_DIR_ENV`] or `target/`-style
-//!   `.cache/burn` under the working directory (cubecl's default is relative to the crate).
+//!   feature `wgpu`. cubecl keeps its kernel and autotune cache in
+//!   `<outermost Cargo.toml above the working directory>/target/environment/default.db` (run
+//!   from the repository: `target/environment/`), or in the user cache directory
+//!   (`~/.cache/cubecl`) when no Cargo.toml is above it; a `cubecl.toml` there can move it.
+//!   The first run on a device tunes its kernels (minutes on lavapipe), later runs read them.
 //! * `ndarray`: the deprecated ndarray backend, compiled in with the cargo feature `ndarray`
 //!   (kept only to measure it).
 use burn::tensor::Device;
 
-/// Environment variable that points cubecl's kernel/autotune cache somewhere persistent.
-pub const CACHE_DIR_ENV: &str = "CUBECL_CACHE_DIR";
+/// Most flex workers used by default (one per core up to this): a batch of 8 (the default) still
+/// gives each worker a synthetic and a real pair. Measured on 2 cores: 2 workers 677 ms, 1 worker
+/// 919 ms per batch-8 nano step (BENCHMARKS.md).
+pub const MAX_DEFAULT_CPU_WORKERS: usize = 4;
+
+/// Default flex workers: one per core the process may use, at most [`MAX_DEFAULT_CPU_WORKERS`].
+pub fn default_cpu_workers() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get()).clamp(1, MAX_DEFAULT_CPU_WORKERS)
+}
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -29,6 +39,7 @@ impl BackendKind {
             #[cfg(feature = "wgpu")]
             BackendKind::Wgpu => Ok(Device::wgpu(Default::default())),
             #[cfg(feature = "ndarray")]
+            #[allow(deprecated)] // kept only to be measured against flex
             BackendKind::Ndarray => Ok(Device::ndarray()),
             #[allow(unreachable_patterns)]
             other => Err(format!("backend {other:?} is not compiled in: rebuild with `--features {}`", format!("{other:?}").to_lowercase())),
@@ -41,18 +52,21 @@ impl BackendKind {
     }
 
     /// Training devices for data-parallel training (`--devices 0,1,..`): wgpu's discrete GPUs
-    /// by index; an empty list is the backend's default device. The CPU backends are one
-    /// device each (they already spread over every core), so they take no list.
+    /// by index; on `flex`, one worker thread per entry on the CPU (flex runs each op on one
+    /// core, so 2 workers use 2 cores). An empty list is the backend's default device, and on
+    /// flex [`default_cpu_workers`] workers on it.
     pub fn train_devices(&self, indices: &[usize]) -> Result<Vec<Device>, String> {
         if indices.is_empty() {
-            return Ok(vec![self.train_device()?]);
+            let workers = if *self == BackendKind::Flex { default_cpu_workers() } else { 1 };
+            return (0..workers).map(|_| self.train_device()).collect();
         }
         match self {
+            BackendKind::Flex => indices.iter().map(|_| self.train_device()).collect(),
             #[cfg(feature = "wgpu")]
             BackendKind::Wgpu => Ok(indices.iter().map(|&i| Device::wgpu(burn::tensor::DeviceKind::DiscreteGpu(i)).autodiff()).collect()),
             other => Err(format!(
-                "--devices picks GPUs of the wgpu backend; {other:?} is one CPU device (it already uses every core){}",
-                if cfg!(feature = "wgpu") { "" } else { ", and this build has no wgpu (rebuild with `--features wgpu`)" }
+                "--devices: {other:?} takes no device list{}",
+                if cfg!(feature = "wgpu") { "" } else { " (GPUs need the wgpu backend: rebuild with `--features wgpu`)" }
             )),
         }
     }

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::Result;
 use burn::module::Module;
-use burn::optim::{AdamWConfig, GradientsParams};
+use burn::optim::AdamWConfig;
 use glam::{DMat4, DQuat, DVec3};
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
@@ -15,7 +15,6 @@ use synth::shard::Domain;
 
 use crate::backend::BackendKind;
 use crate::data::{self, Item, SceneNorm};
-use crate::loss::AdaptiveWeights;
 use crate::model::{NetConfig, Variant};
 use crate::train;
 
@@ -41,6 +40,9 @@ pub struct BenchArgs {
     pub reps: usize,
     #[arg(long, default_value_t = 2)]
     pub warmup: usize,
+    /// Data-parallel workers as `trainer fit --devices` (flex: CPU threads; wgpu: GPUs).
+    #[arg(long, value_delimiter = ',')]
+    pub devices: Vec<usize>,
     #[arg(long)]
     pub json: Option<PathBuf>,
 }
@@ -50,6 +52,7 @@ struct BenchResult {
     backbone: String,
     variant: String,
     backend: String,
+    devices: usize,
     width: usize,
     height: usize,
     batch_size: usize,
@@ -77,39 +80,32 @@ fn synthetic_items(n: usize, width: usize, height: usize, grid: usize, norm: &Sc
 
 pub fn run(args: &BenchArgs) -> Result<()> {
     let net_config = NetConfig::new(args.variant, &args.backbone, args.grid, args.width, args.height).map_err(anyhow::Error::msg)?;
-    let device = args.backend.train_device().map_err(anyhow::Error::msg)?;
+    let devices = args.backend.train_devices(&args.devices).map_err(anyhow::Error::msg)?;
+    let device = devices[0].clone();
     let norm = SceneNorm { centre: [0.0; 3], scale: 1.0 };
     let mut items = synthetic_items(args.batch_size, args.width, args.height, args.grid, &norm);
     items.sort_by_key(|i| i.domain != Domain::Synthetic);
+    let n_main = items.iter().filter(|i| i.domain == Domain::Synthetic).count();
     let refs: Vec<&Item> = items.iter().collect();
-    let mut net = net_config.init(&device);
+    let net = net_config.init(&device);
     let params = net.num_params();
-    let mut optim = AdamWConfig::new().init();
-    let mut weights = AdaptiveWeights::default();
-    let sw = train::switches(args.variant);
-    let mut step = |net: crate::model::GrlocNet| {
-        let (images, targets) = data::batch(&refs, &norm, &device);
-        let pred = net.forward(images, 0.5);
-        let mut terms = train::batch_terms(&pred, &targets, args.grid, 2, sw, norm.scale);
-        terms.push((crate::loss::Term::Domain, crate::loss::domain_bce(&pred.domain_logits, 1.0)));
-        let (total, _) = weights.combine(terms);
-        let grads = GradientsParams::from_grads(total.backward(), &net);
-        optim.step(1e-4, net, grads)
-    };
+    let mut state = train::State::new(net, AdamWConfig::new().init(), &net_config, norm, String::new());
+    let ctx = train::StepContext { lambda: 0.5, grid: args.grid, p: 2, sw: train::switches(args.variant), norm, domain_weight: Some(train::DEFAULT_DOMAIN_WEIGHT) };
+    let step = |state: &mut train::State| train::optimisation_step(state, &refs, n_main, &devices, 1e-4, &ctx).map(|_| ());
     let t0 = Instant::now();
-    net = step(net);
+    step(&mut state)?;
     let first_step_s = t0.elapsed().as_secs_f64();
     for _ in 1..args.warmup {
-        net = step(net);
+        step(&mut state)?;
     }
     let t0 = Instant::now();
     for _ in 0..args.reps {
-        net = step(net);
+        step(&mut state)?;
     }
     let train_step_ms = t0.elapsed().as_secs_f64() * 1e3 / args.reps.max(1) as f64;
 
     let infer_device = device.clone().without_autodiff();
-    let infer_net = net.valid();
+    let infer_net = state.net.valid();
     let one = &items[..1];
     for _ in 0..args.warmup {
         crate::eval::predict(&infer_net, one, &norm, 1, &infer_device);
@@ -123,6 +119,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         backbone: args.backbone.clone(),
         variant: args.variant.as_str().into(),
         backend: format!("{:?}", args.backend).to_lowercase(),
+        devices: devices.len(),
         width: args.width,
         height: args.height,
         batch_size: args.batch_size,
@@ -131,11 +128,11 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         train_step_ms,
         infer_batch1_ms,
     };
-    println!("| backbone | variant | backend | input | batch | params | first step s | train step ms | infer b1 ms |");
-    println!("|---|---|---|---|---|---|---|---|---|");
+    println!("| backbone | variant | backend | workers | input | batch | params | first step s | train step ms | infer b1 ms |");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
     println!(
-        "| {} | {} | {} | {}x{} | {} | {} | {:.2} | {:.1} | {:.1} |",
-        result.backbone, result.variant, result.backend, result.width, result.height, result.batch_size, result.params, result.first_step_s, result.train_step_ms, result.infer_batch1_ms
+        "| {} | {} | {} | {} | {}x{} | {} | {} | {:.2} | {:.1} | {:.1} |",
+        result.backbone, result.variant, result.backend, result.devices, result.width, result.height, result.batch_size, result.params, result.first_step_s, result.train_step_ms, result.infer_batch1_ms
     );
     if let Some(path) = &args.json {
         crate::write_file(path, serde_json::to_string_pretty(&result)?.as_bytes())?;

@@ -91,9 +91,10 @@ pub struct FitArgs {
     pub seed: u64,
     #[arg(long, value_enum, default_value = "flex")]
     pub backend: BackendKind,
-    /// Data-parallel training over these GPUs (wgpu backend, discrete GPU indexes, e.g.
-    /// `--devices 0,1,2,3`): each step's batch is split between them and their gradients
-    /// summed on the first. Empty: the backend's default device.
+    /// Data-parallel training: wgpu discrete GPU indexes (`--devices 0,1,2,3`), or on `flex`
+    /// one CPU worker thread per entry (`--devices 0,1` uses two cores). Each step's batch is
+    /// split between them and their gradients summed on the first. Empty: one device (flex:
+    /// one worker per core, up to 4).
     #[arg(long, value_delimiter = ',')]
     #[serde(default)]
     pub devices: Vec<usize>,
@@ -145,6 +146,14 @@ pub struct State {
     pub net: GrlocNet,
     pub optim: ModuleOptimizer,
     pub meta: CheckpointMeta,
+}
+
+impl State {
+    /// A state before the first step (no loss weights, no curve).
+    pub fn new(net: GrlocNet, optim: ModuleOptimizer, config: &NetConfig, norm: SceneNorm, run_key: String) -> Self {
+        let meta = CheckpointMeta { net: config.clone(), norm, epochs_done: 0, step: 0, weights: AdaptiveWeights::default(), curve: Vec::new(), run_key };
+        State { net, optim, meta }
+    }
 }
 
 pub fn run(args: &FitArgs) -> Result<()> {
@@ -257,8 +266,7 @@ fn resume_or_init(args: &FitArgs, net_config: &NetConfig, norm: SceneNorm, devic
     if let Some(file) = &args.pretrained {
         net = load_pretrained(net, file)?;
     }
-    let meta = CheckpointMeta { net: net_config.clone(), norm, epochs_done: 0, step: 0, weights: AdaptiveWeights::default(), curve: Vec::new(), run_key: key };
-    Ok(State { net, optim: optimizer(args), meta })
+    Ok(State::new(net, optimizer(args), net_config, norm, key))
 }
 
 /// Loads timm weights into every branch's Swin backbone.
@@ -336,7 +344,8 @@ fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<
             }
             None => items.extend(chunk.iter().map(|&i| &real.items[i])),
         }
-        let ctx = StepContext { lambda, grid: real.grid, p, sw, norm, args };
+        let domain_weight = (!args.no_da).then_some(args.domain_weight);
+        let ctx = StepContext { lambda, grid: real.grid, p, sw, norm, domain_weight };
         let (value, logged) = optimisation_step(state, &items, n_main, devices, lr, &ctx)
             .with_context(|| format!("epoch {}, step {}", epoch + 1, state.meta.step))?;
         state.meta.step += 1;
@@ -353,7 +362,8 @@ fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<
 }
 
 /// What one optimisation step needs besides the model and the batch.
-pub struct StepContext<'a> {
+#[derive(Clone, Copy, Debug)]
+pub struct StepContext {
     /// Gradient reversal strength.
     pub lambda: f32,
     pub grid: usize,
@@ -361,7 +371,8 @@ pub struct StepContext<'a> {
     pub p: u32,
     pub sw: LossSwitches,
     pub norm: SceneNorm,
-    pub args: &'a FitArgs,
+    /// `w_domain`; `None` trains without the domain classifier (`--no-da`).
+    pub domain_weight: Option<f32>,
 }
 
 /// One AdamW step on `items` (`[main.., real..]`: the first `n_main` are the synthetic batch,
@@ -379,7 +390,7 @@ pub fn optimisation_step(state: &mut State, items: &[&Item], n_main: usize, devi
     if k == 1 {
         let (images, targets) = data::batch(items, &ctx.norm, &devices[0]);
         let pred = state.net.forward(images, ctx.lambda);
-        let (total, logged) = step_loss(&mut state.meta.weights, &pred, &targets, items, ctx.grid, ctx.p, ctx.sw, ctx.norm.scale, ctx.args)?;
+        let (total, logged) = step_loss(&mut state.meta.weights, &pred, &targets, items, ctx)?;
         let value = check_finite(loss::scalar(&total), &logged)?;
         let grads = GradientsParams::from_grads(total.backward(), &state.net);
         state.net = state.optim.step(lr, state.net.clone(), grads);
@@ -397,7 +408,7 @@ pub fn optimisation_step(state: &mut State, items: &[&Item], n_main: usize, devi
                     let net = net.fork(device);
                     let (images, targets) = data::batch(&shard.items, &ctx.norm, device);
                     let pred = net.forward(images, ctx.lambda);
-                    let (total, logged) = step_loss(&mut weights, &pred, &targets, &shard.items, ctx.grid, ctx.p, ctx.sw, ctx.norm.scale, ctx.args)?;
+                    let (total, logged) = step_loss(&mut weights, &pred, &targets, &shard.items, ctx)?;
                     let value = check_finite(loss::scalar(&total), &logged)?;
                     let grads = GradientsParams::from_grads(total.mul_scalar(share).backward(), &net);
                     Ok(ShardOutput { grads: grads.to_device(&devices[0], &net), value: value * share, logged, weights })
@@ -456,8 +467,7 @@ fn check_finite(value: f32, logged: &[(String, f32)]) -> Result<f32> {
 }
 
 /// Total loss of a mixed batch: per-domain terms (adaptive weights), then the domain BCE.
-#[allow(clippy::too_many_arguments)]
-fn step_loss(weights: &mut AdaptiveWeights, pred: &Prediction, tg: &Targets, items: &[&Item], grid: usize, p: u32, sw: LossSwitches, scale: f64, args: &FitArgs) -> Result<(Tensor<1>, Vec<(String, f32)>)> {
+fn step_loss(weights: &mut AdaptiveWeights, pred: &Prediction, tg: &Targets, items: &[&Item], ctx: &StepContext) -> Result<(Tensor<1>, Vec<(String, f32)>)> {
     let mut terms = Vec::new();
     let mut domain_terms = Vec::new();
     for domain in [Domain::Synthetic, Domain::Real] {
@@ -467,15 +477,15 @@ fn step_loss(weights: &mut AdaptiveWeights, pred: &Prediction, tg: &Targets, ite
         debug_assert!(idx.iter().enumerate().all(|(k, &i)| i == start + k), "domains are contiguous in a batch");
         let sub_pred = slice_prediction(pred, start, len);
         let sub_tg = slice_targets(tg, start, len);
-        terms.extend(batch_terms(&sub_pred, &sub_tg, grid, p, sw, scale));
-        if !args.no_da {
+        terms.extend(batch_terms(&sub_pred, &sub_tg, ctx.grid, ctx.p, ctx.sw, ctx.norm.scale));
+        if ctx.domain_weight.is_some() {
             let label = if domain == Domain::Real { 1.0 } else { 0.0 };
             domain_terms.push(loss::domain_bce(&sub_pred.domain_logits, label));
         }
     }
     if !domain_terms.is_empty() && items.iter().any(|i| i.domain == Domain::Synthetic) {
         let d = domain_terms.into_iter().reduce(|a, b| a + b).expect("non-empty");
-        terms.push((Term::Domain, d.mul_scalar(args.domain_weight)));
+        terms.push((Term::Domain, d.mul_scalar(ctx.domain_weight.expect("domain terms only with a weight"))));
     }
     let (total, logged) = weights.combine(terms);
     Ok((total, logged.into_iter().map(|(t, v)| (t.name().to_string(), v)).collect()))

@@ -5,21 +5,14 @@
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::SgdConfig;
 use burn::tensor::Tensor;
-use clap::Parser;
 use synth::shard::Domain;
 use trainer::data::{Item, SceneNorm};
 use trainer::loss::AdaptiveWeights;
 use trainer::model::{GrlocNet, NetConfig, Variant};
-use trainer::train::{self, CheckpointMeta, FitArgs, State, StepContext};
+use trainer::train::{self, State, StepContext};
 
 mod common;
 use common::{random_items, GRID, SIZE};
-
-#[derive(Parser)]
-struct Cli {
-    #[command(flatten)]
-    fit: FitArgs,
-}
 
 /// Every float parameter, flattened in visiting order.
 struct Flatten(Vec<f32>);
@@ -35,9 +28,10 @@ fn flatten(net: &GrlocNet) -> Vec<f32> {
 }
 
 fn state(net: GrlocNet, config: &NetConfig, norm: SceneNorm, weights: AdaptiveWeights) -> State {
-    let meta = CheckpointMeta { net: config.clone(), norm, epochs_done: 0, step: 0, weights, curve: vec![], run_key: String::new() };
     // Plain SGD (no momentum): the parameter change is exactly -lr * gradient.
-    State { net, optim: SgdConfig::new().init(), meta }
+    let mut s = State::new(net, SgdConfig::new().init(), config, norm, String::new());
+    s.meta.weights = weights;
+    s
 }
 
 #[test]
@@ -49,8 +43,7 @@ fn two_shards_give_the_whole_batch_gradient() {
     let device = burn::tensor::Device::flex().autodiff();
     device.seed(1);
     let config = NetConfig::new(Variant::Grloc, "nano", GRID, SIZE, SIZE).unwrap();
-    let args = Cli::parse_from(["fit", "--shards", "unused", "--out", "unused"]).fit;
-    let ctx = StepContext { lambda: 0.5, grid: GRID, p: 2, sw: train::switches(Variant::Grloc), norm, args: &args };
+    let ctx = StepContext { lambda: 0.5, grid: GRID, p: 2, sw: train::switches(Variant::Grloc), norm, domain_weight: Some(train::DEFAULT_DOMAIN_WEIGHT) };
 
     // A first step sets the adaptive loss weights (from its whole batch), so both runs below
     // weigh the terms the same way.

@@ -27,6 +27,35 @@ fn gradient_reversal_is_identity_forward_and_negates_the_gradient() {
     }
 }
 
+/// The neck's matmul resize against burn's own bilinear interpolation (flex has both) and a
+/// hand-computed case; its gradient exists where interpolation's backward does not (wgpu).
+#[test]
+fn matmul_resize_equals_bilinear_interpolation() {
+    use burn::tensor::module::interpolate;
+    use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
+    use trainer::model::grloc::{interpolation_matrix, resize_bilinear};
+    // 3 -> 5, align_corners: samples at 0, 0.5, 1, 1.5, 2.
+    let m = interpolation_matrix(3, 5);
+    let expect = [1.0, 0.0, 0.0, 0.5, 0.5, 0.0, 0.0, 1.0, 0.0, 0.0, 0.5, 0.5, 0.0, 0.0, 1.0];
+    assert_eq!(m, expect);
+    let device = Device::flex();
+    for (h, w, n) in [(5, 7, 4), (3, 4, 16), (12, 16, 16), (1, 6, 3)] {
+        let x = Tensor::<4>::random([2, 3, h, w], Distribution::Normal(0.0, 1.0), &device);
+        let ours = resize_bilinear(x.clone(), n);
+        let burn = interpolate(x, InterpolateOptions::new(InterpolateMode::Bilinear).with_output_size([n, n]));
+        assert_eq!(ours.dims(), [2, 3, n, n]);
+        let diff = (ours - burn).abs().max().into_scalar::<f32>();
+        assert!(diff < 1e-5, "{h}x{w} -> {n}: max difference {diff}");
+    }
+    let ad = Device::flex().autodiff();
+    let x = Tensor::<4>::random([1, 2, 6, 8], Distribution::Normal(0.0, 1.0), &ad).require_grad();
+    let grads = resize_bilinear(x.clone(), 16).sum().backward();
+    // Each output row/column mixes inputs with weights summing to 1, so d(sum)/dx sums to n*n
+    // per channel.
+    let g = x.grad(&grads).expect("a gradient").sum().into_scalar::<f32>();
+    assert!((g - 2.0 * 256.0).abs() < 1e-3, "{g}");
+}
+
 #[test]
 fn window_masks_separate_shift_regions_and_padding() {
     // 6x6 tokens, window 4 -> padded to 8x8, shift 2.

@@ -9,9 +9,7 @@ use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::gelu;
-use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
-use burn::tensor::module::interpolate;
-use burn::tensor::{Device, Tensor};
+use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
 use super::swin_v2::{BackboneOut, SwinV2, SwinV2Config};
@@ -184,13 +182,43 @@ impl Neck {
             .zip(&self.convs)
             .map(|(x, conv)| {
                 let y = conv.forward(x.clone());
-                interpolate(y, InterpolateOptions::new(InterpolateMode::Bilinear).with_output_size([grid, grid]))
+                resize_bilinear(y, grid)
             })
             .collect();
         let fused = Tensor::cat(maps, 1);
         let [b, c, _, _] = fused.dims();
         fused.reshape([b, c, grid * grid]).swap_dims(1, 2)
     }
+}
+
+/// Bilinear resize of `[b, c, h, w]` to `[b, c, n, n]` with `align_corners = true` weights (what
+/// burn's `interpolate(Bilinear)` computes), as two matmuls `A_h x A_w^T`: burn 0.22's wgpu
+/// (cubecl) and ndarray backends have no backward for bilinear interpolation ("not supported
+/// by JIT backend"), and matmul has one on every backend.
+pub fn resize_bilinear(x: Tensor<4>, n: usize) -> Tensor<4> {
+    let [b, c, h, w] = x.dims();
+    let device = x.device();
+    let a_h = Tensor::<2>::from_data(TensorData::new(interpolation_matrix(h, n), [n, h]), &device);
+    let a_w = Tensor::<2>::from_data(TensorData::new(interpolation_matrix(w, n), [n, w]), &device);
+    let left = a_h.unsqueeze::<4>().expand([b, c, n, h]);
+    let right = a_w.transpose().unsqueeze::<4>().expand([b, c, w, n]);
+    left.matmul(x).matmul(right)
+}
+
+/// `[output][input]` row-major 1-D linear interpolation weights with `align_corners = true`:
+/// output `i` samples input coordinate `i (input - 1) / (output - 1)`.
+pub fn interpolation_matrix(input: usize, output: usize) -> Vec<f32> {
+    let mut m = vec![0.0f32; output * input];
+    let step = if output > 1 { (input - 1) as f64 / (output - 1) as f64 } else { 0.0 };
+    for i in 0..output {
+        let src = i as f64 * step;
+        let lo = (src.floor() as usize).min(input - 1);
+        let hi = (lo + 1).min(input - 1);
+        let frac = (src - lo as f64) as f32;
+        m[i * input + lo] += 1.0 - frac;
+        m[i * input + hi] += frac;
+    }
+    m
 }
 
 /// Three-layer MLP (GELU), applied per patch or to the global feature.
