@@ -17,7 +17,7 @@ export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-/var/tmp/grloc-target}"
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
 out="runs/benchmarks"
 run="$out/pipeline"
-: "${SPLAT_COUNTS:=10000 100000 500000}" "${TRAIN_COUNTS:=50000 200000}" "${TRAINER_BACKENDS:=flex}"
+: "${SPLAT_COUNTS:=10000,100000,500000}" "${TRAIN_COUNTS:=50000,200000}" "${TRAINER_BACKENDS:=flex}"
 mkdir -p "$out"
 
 scripts/pipeline.sh --run "$run"
@@ -33,12 +33,21 @@ adapter=$("$bin/splat" adapters | head -1 | sed 's/^\[0\] //')
     "$(date -u +%Y-%m-%d), commit $(git rev-parse --short HEAD). Dev profile (dependencies at opt-level 3)."
 } >"$gen"
 
-# section TITLE COMMAND...: runs COMMAND, keeps the Markdown table lines it prints.
+# section TITLE COMMAND...: runs COMMAND, keeps the Markdown table lines and rate summaries it
+# prints; a command that fails is recorded with its error line instead of stopping the rest.
 section() {
   local title="$1"; shift
   echo "== $title: $*"
-  local log; log=$("$@")
-  { echo; echo "### $title"; echo; echo "\`$*\`"; echo; echo "$log" | grep '^|'; } >>"$gen"
+  local log err="$out/last-error.txt"
+  { echo; echo "### $title"; echo; echo "\`$*\`"; echo; } >>"$gen"
+  if log=$("$@" 2>"$err"); then
+    { echo "$log" | grep -E 'views/s|per query' || true; echo; echo "$log" | grep '^|' || true; } >>"$gen"
+  else
+    local rc=$? msg
+    msg=$(grep -m1 -A1 'panicked at' "$err" | tail -1 || true)
+    [ -n "$msg" ] || msg=$(grep -v '^\s*$' "$err" | head -1 || true)
+    echo "failed (exit $rc): \`$msg\`" | tee -a "$gen"
+  fi
 }
 
 {
@@ -50,23 +59,26 @@ section() {
   cat "$run/results.md"
 } >>"$gen"
 
-# shellcheck disable=SC2086
-section "splat: forward render per stage (ms)" "$bin/splat" bench --counts $SPLAT_COUNTS --frames 3 --json "$out/splat.json"
-# shellcheck disable=SC2086
-section "splat: one training iteration per stage (ms), 320x240" "$bin/splat" bench-train --counts $TRAIN_COUNTS --frames 2 --json "$out/splat-train.json"
+section "splat: forward render per stage (ms)" "$bin/splat" bench --counts "$SPLAT_COUNTS" --frames 3 --json "$out/splat.json"
+section "splat: one training iteration per stage (ms), 320x240" "$bin/splat" bench-train --counts "$TRAIN_COUNTS" --frames 2 --json "$out/splat-train.json"
 section "synth render on the pipeline's fitted model" "$bin/synth" bench-render --scene "$run/scene" \
   --splat "$run/fit/scene.ply" --views 24 --json "$out/synth-render.json"
 # TRAINER_BACKENDS: those compiled into the trainer binary (`flex`; `wgpu`, `ndarray` with the
 # cargo features of the same names). wgpu runs twice: the first run tunes its kernels (its
 # "first step" is the cold start), the second reads them from cubecl's cache (target/environment/).
+# flex runs with its default workers (one per core) and with one (`--devices 0`).
 for backend in $TRAINER_BACKENDS; do
-  runs=1
-  [ "$backend" = wgpu ] && runs=2
-  for r in $(seq "$runs"); do
-    label="$backend"
-    [ "$runs" = 2 ] && label="$backend, run $r of 2"
-    section "trainer ($label): step (batch 8) and batch-1 inference, nano, 128x96" "$bin/trainer" bench \
-      --backbone nano --width 128 --height 96 --backend "$backend" --reps 3 --warmup 1 --json "$out/trainer-$backend-$r.json"
+  case "$backend" in
+    wgpu) variants=("run 1 of 2:" "run 2 of 2:") ;;
+    flex) variants=("default workers:" "one worker: --devices 0") ;;
+    *) variants=(":") ;;
+  esac
+  for v in "${variants[@]}"; do
+    label="${v%%:*}" extra="${v#*:}"
+    # shellcheck disable=SC2086
+    section "trainer ($backend${label:+, $label}): step (batch 8) and batch-1 inference, nano, 128x96" "$bin/trainer" bench \
+      --backbone nano --width 128 --height 96 --backend "$backend" --reps 3 --warmup 1 $extra \
+      --json "$out/trainer-$backend$(printf '%s' "${label:+-$label}" | tr -c 'a-z0-9-' '-').json"
   done
 done
 section "refine from GT + 5 cm / 2 deg (every 4th test frame)" "$bin/refine" --perturb-from-gt 5 2 \
