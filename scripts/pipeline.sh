@@ -81,7 +81,8 @@ if [ "$scene" = procedural ]; then
     --width "$SCENE_WIDTH" --height "$SCENE_HEIGHT" --frames "$SCENE_FRAMES"
   scene_args=(--scene "$scene_dir")
 else
-  scene_args=(--scene "$scene" --data-root "${data_root:-data}")
+  # Cambridge images are resized to this height (DSAC*/ACE/RAP: 480); 7-Scenes ignores it.
+  scene_args=(--scene "$scene" --data-root "${data_root:-data}" --cambridge-height "${CAMBRIDGE_HEIGHT:-480}")
 fi
 "$bin/synth" info "${scene_args[@]}"
 
