@@ -191,12 +191,15 @@ fn rasterize_bwd(@builtin(workgroup_id) wid: vec3<u32>,
                 }
             }
 #if SUBGROUPS
-            // Sum over the subgroup first: one workgroup atomic per subgroup, not per pixel.
-            let s_a = subgroupAdd(g_a);
-            let s_b = subgroupAdd(g_b);
-            let s_c = subgroupAdd(g_c);
-            if subgroup_lane == 0u {
-                add_grads(k, s_a, s_b, s_c);
+            // Sum over the subgroup first: one workgroup atomic per subgroup, not per pixel;
+            // most Gaussians of a tile's list miss most of its rows, so skip empty subgroups.
+            if subgroupAny(contributes) {
+                let s_a = subgroupAdd(g_a);
+                let s_b = subgroupAdd(g_b);
+                let s_c = subgroupAdd(g_c);
+                if subgroup_lane == 0u {
+                    add_grads(k, s_a, s_b, s_c);
+                }
             }
 #else
             if contributes {

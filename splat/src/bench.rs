@@ -185,23 +185,34 @@ pub struct TrainStepResult {
     pub width: u32,
     pub height: u32,
     pub gaussians: usize,
-    /// Median ms per stage: forward, loss, rasterize_bwd, project_bwd + sh_bwd, reg + Adam + noise.
+    /// Tile-Gaussian intersections of the view.
+    pub intersections: u32,
+    /// Median ms per stage: forward, loss, backward (rasterize_bwd, project_bwd, sh_bwd),
+    /// reg + Adam + noise.
     pub stage_ms: Vec<(String, f64)>,
     pub total_ms: f64,
 }
 
 /// Times one training iteration (forward, loss, backward, Adam) on a random scene.
 pub fn train_step(renderer: &mut Renderer, width: u32, height: u32, n: usize, frames: usize) -> anyhow::Result<TrainStepResult> {
+    let cam = default_camera(width, height);
+    let g = random_scene(&RandomSceneConfig::bench(n), &cam);
+    train_step_on(renderer, &g, &cam, frames)
+}
+
+/// Times one training iteration of `g` seen from `cam` (a fitted model: `splat bench-train
+/// --ply --camera`), the target image black.
+pub fn train_step_on(renderer: &mut Renderer, g: &crate::gaussians::Gaussians, cam: &crate::camera::Camera, frames: usize) -> anyhow::Result<TrainStepResult> {
     use crate::backward::{Backward, Gradients};
     use crate::fit::adam::{AdamConfig, GaussianAdam, ParamBuffers};
     use crate::fit::loss::{LossConfig, LossPlan};
     use crate::fit::mcmc::{McmcConfig, McmcKernels, NoiseBinding, RegGradBinding};
-    let cam = default_camera(width, height);
-    let g = random_scene(&RandomSceneConfig::bench(n), &cam);
+    let (width, height, n) = (cam.width, cam.height, g.len());
+    let cam = *cam;
     let ctx_features = crate::gpu::kernels::ShaderFeatures::of(&renderer.ctx);
     let d = renderer.ctx.device.clone();
     let q = renderer.ctx.queue.clone();
-    let scene = renderer.upload(&g)?;
+    let scene = renderer.upload(g)?;
     let grads = Gradients::new(&d, scene.num_gaussians, scene.sh_degree);
     let backward = Backward::new(&d, ctx_features);
     let loss = LossPlan::new(&renderer.ctx, width, height, LossConfig::default())?;
@@ -212,6 +223,7 @@ pub fn train_step(renderer: &mut Renderer, width: u32, height: u32, n: usize, fr
     let adam = GaussianAdam::new(&renderer.ctx, scene.num_gaussians, scene.sh_degree, AdamConfig::default())?;
     let target = buffers::storage(&d, "target", (width * height * 3) as u64 * 4);
     let v_image = buffers::storage(&d, "v_image", (width * height * 5) as u64 * 4);
+    let intersections = renderer.render_profiled(&scene, &cam, &RenderOptions::default())?.1.intersections;
     let names = ["forward", "loss", "backward", "reg+adam+noise"];
     let mut times: Vec<Vec<f64>> = vec![Vec::new(); names.len()];
     let timed = |f: &mut dyn FnMut(&mut wgpu::CommandEncoder)| {
@@ -254,7 +266,7 @@ pub fn train_step(renderer: &mut Renderer, width: u32, height: u32, n: usize, fr
     }
     let stage_ms: Vec<(String, f64)> = names.iter().zip(times).map(|(n, v)| (n.to_string(), median(v))).collect();
     let total_ms = stage_ms.iter().map(|s| s.1).sum();
-    Ok(TrainStepResult { width, height, gaussians: n, stage_ms, total_ms })
+    Ok(TrainStepResult { width, height, gaussians: n, intersections, stage_ms, total_ms })
 }
 
 fn renderer_wait(d: &wgpu::Device) {

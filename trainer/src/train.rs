@@ -24,6 +24,7 @@ use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 use synth::shard::Domain;
 
+use crate::augment::{self, ColourJitter};
 use crate::backend::BackendKind;
 use crate::data::{self, Item, SceneNorm, Set};
 use crate::eval;
@@ -39,6 +40,9 @@ pub const DEFAULT_LR: f64 = 1e-3;
 pub const DEFAULT_WEIGHT_DECAY: f32 = 0.01;
 /// Share of the epochs trained with `p = 1` before switching to `p = 2` (paper: "warm-up").
 pub const DEFAULT_WARMUP_FRACTION: f64 = 0.3;
+/// Colour jitter strength (brightness, contrast, saturation) of training images: torchvision
+/// `ColorJitter(0.4, 0.4, 0.4)`, the usual setting of pose regressors' appearance augmentation.
+pub const DEFAULT_JITTER: f32 = 0.4;
 /// `w_domain` of the total loss.
 pub const DEFAULT_DOMAIN_WEIGHT: f32 = 0.1;
 /// The cosine schedule ends at this fraction of the initial learning rate.
@@ -81,6 +85,11 @@ pub struct FitArgs {
     /// Train without the domain classifier (the paper's "W/o DA").
     #[arg(long)]
     pub no_da: bool,
+    /// Colour jitter strength of training images (brightness, contrast and saturation factors
+    /// uniform in [1 - s, 1 + s], torchvision `ColorJitter` semantics); 0 turns it off.
+    #[arg(long, default_value_t = DEFAULT_JITTER)]
+    #[serde(default)]
+    pub jitter: f32,
     /// Use at most this many synthetic samples (0: all).
     #[arg(long, default_value_t = 0)]
     pub max_synthetic: usize,
@@ -199,7 +208,7 @@ pub fn run(args: &FitArgs) -> Result<()> {
 /// The settings a checkpoint must share with this run to be resumed.
 fn run_key(args: &FitArgs) -> String {
     format!(
-        "{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}",
+        "{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}",
         args.shards.display(),
         args.variant.as_str(),
         args.backbone,
@@ -210,7 +219,8 @@ fn run_key(args: &FitArgs) -> String {
         args.domain_weight,
         args.no_da,
         args.max_synthetic,
-        args.seed
+        args.seed,
+        args.jitter
     )
 }
 
@@ -343,6 +353,12 @@ fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<
                 }
             }
             None => items.extend(chunk.iter().map(|&i| &real.items[i])),
+        }
+        let jitter = ColourJitter::uniform(args.jitter);
+        let jittered: Vec<Item>;
+        if !jitter.is_identity() {
+            jittered = items.iter().map(|it| augment::jittered(it, &jitter, &mut rng)).collect();
+            items = jittered.iter().collect();
         }
         let domain_weight = (!args.no_da).then_some(args.domain_weight);
         let ctx = StepContext { lambda, grid: real.grid, p, sw, norm, domain_weight };

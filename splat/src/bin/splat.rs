@@ -34,12 +34,19 @@ enum Command {
     Adapters,
     /// Time the forward renderer per stage on random scenes; prints a table, writes JSON.
     Bench(BenchArgs),
-    /// Time one training iteration (forward, loss, backward, Adam) per stage.
+    /// Time one training iteration (forward, loss, backward, Adam) per stage: on random scenes
+    /// (--counts, --size), or on a model of your own seen from a camera (--ply with --camera).
     BenchTrain {
         #[arg(long, value_delimiter = ',', default_values_t = [50_000usize, 200_000])]
         counts: Vec<usize>,
         #[arg(long, default_value = "320x240")]
         size: String,
+        /// A Gaussian PLY to time instead of the random scenes (needs --camera).
+        #[arg(long, requires = "camera")]
+        ply: Option<PathBuf>,
+        /// Camera JSON (DESIGN.md "Files"): the first camera of the file is used, at its size.
+        #[arg(long, requires = "ply")]
+        camera: Option<PathBuf>,
         #[arg(long, default_value_t = 3)]
         frames: usize,
         #[arg(long, default_value = "bench-train.json")]
@@ -102,16 +109,25 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Bench(args) => bench(cli.adapter.as_deref(), &args),
-        Command::BenchTrain { counts, size, frames, json } => {
-            let (w, h) = parse_size(&size)?;
+        Command::BenchTrain { counts, size, ply, camera, frames, json } => {
             let mut renderer = Renderer::new(GpuContext::new(cli.adapter.as_deref())?);
             let mut results = Vec::new();
-            println!("adapter: {}\n\n| size | Gaussians | forward | loss | backward | reg+adam+noise | total ms |\n|---|---|---|---|---|---|---|", splat::gpu::describe(&renderer.ctx.info));
-            for n in counts {
-                let r = splat::bench::train_step(&mut renderer, w, h, n, frames.max(1))?;
+            println!("adapter: {}\n\n| size | Gaussians | isects | forward | loss | backward | reg+adam+noise | total ms |\n|---|---|---|---|---|---|---|---|", splat::gpu::describe(&renderer.ctx.info));
+            let mut row = |r: splat::bench::TrainStepResult| {
                 let ms: Vec<String> = r.stage_ms.iter().map(|(_, v)| format!("{v:.1}")).collect();
-                println!("| {w}x{h} | {n} | {} | {:.1} |", ms.join(" | "), r.total_ms);
+                println!("| {}x{} | {} | {} | {} | {:.1} |", r.width, r.height, r.gaussians, r.intersections, ms.join(" | "), r.total_ms);
                 results.push(r);
+            };
+            if let (Some(ply), Some(camera)) = (ply, camera) {
+                let g = splat::ply::read_ply(&ply)?;
+                let cameras = read_cameras(&camera)?;
+                let cam = cameras.first().ok_or_else(|| anyhow::anyhow!("{}: no camera in the file", camera.display()))?.camera();
+                row(splat::bench::train_step_on(&mut renderer, &g, &cam, frames.max(1))?);
+            } else {
+                let (w, h) = parse_size(&size)?;
+                for n in counts {
+                    row(splat::bench::train_step(&mut renderer, w, h, n, frames.max(1))?);
+                }
             }
             let text = serde_json::to_string_pretty(&results)?;
             splat::output::write_atomic(&json, |tmp| Ok(std::fs::write(tmp, &text)?))?;

@@ -15,7 +15,7 @@ use splat::fit::mcmc::McmcConfig;
 use splat::fit::run::{fit, scene_scale, Checkpoint, FitConfig, FitEvent, TrainView};
 use splat::gpu::GpuContext;
 use splat::output::write_atomic;
-use splat::render::{RenderOptions, Renderer};
+use splat::render::{GpuScene, RenderOptions, Renderer};
 
 use crate::dataset::{Dataset, DatasetArgs, Frame, Split};
 use crate::init::{dataset_points, gaussians_from_points, InitConfig};
@@ -95,6 +95,11 @@ struct Report {
     ssim: f64,
     /// Median |rendered depth - ground truth| over valid pixels with alpha > 0.5 (metres).
     depth_median_abs_error_m: Option<f64>,
+    /// The same scores on every k-th training frame (about as many as test views).
+    train_views: usize,
+    train_psnr: f64,
+    train_ssim: f64,
+    train_depth_median_abs_error_m: Option<f64>,
     curve: Vec<(u32, f64)>,
 }
 
@@ -231,34 +236,18 @@ pub fn run(args: &Args) -> Result<()> {
     bar.finish_and_clear();
     splat::ply::write_ply(&args.out.join("scene.ply"), &outcome.gaussians)?;
 
-    // Held-out evaluation.
+    // Held-out evaluation, and the same on training frames: a gap between the two tells
+    // over-fitting (few views of a region) from under-fitting (too few steps).
     let scene = renderer.upload(&outcome.gaussians)?;
     let renders = args.out.join("renders");
     std::fs::create_dir_all(&renders)?;
-    let (mut psnrs, mut ssims, mut depth_err) = (Vec::new(), Vec::new(), Vec::new());
+    let registered = registered_depth(&ds);
     let test: Vec<&Frame> = ds.frames(Split::Test).iter().step_by(args.test_every.max(1)).collect();
-    for (k, frame) in test.iter().enumerate() {
-        let out = renderer.render(&scene, &frame.camera, &RenderOptions::default())?;
-        let truth = frame.load_rgb()?;
-        let truth_f: Vec<f32> = truth.as_raw().iter().map(|&v| v as f32 / 255.0).collect();
-        let rgb: Vec<f32> = out.rgb.iter().map(|v| v.clamp(0.0, 1.0)).collect();
-        psnrs.push(psnr(&rgb, &truth_f));
-        ssims.push(ssim(&rgb, &truth_f, out.width, out.height));
-        if registered_depth(&ds) {
-            if let Some(gt) = frame.load_depth()? {
-                for ((d, a), t) in out.depth.iter().zip(&out.alpha).zip(&gt.metres) {
-                    if *t > 0.0 && *a > DEPTH_EVAL_MIN_ALPHA {
-                        depth_err.push((*d - *t).abs() as f64);
-                    }
-                }
-            }
-        }
-        if k < PREVIEW_VIEWS {
-            let name = Path::new(&frame.name).with_extension("").to_string_lossy().replace(['/', '\\'], "_");
-            splat::output::write_png(&renders.join(format!("{name}.png")), &side_by_side(&out.rgb8(), &truth))?;
-        }
-    }
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let test_scores = evaluate(&mut renderer, &scene, &test, registered, Some(&renders))?;
+    let train_frames = ds.frames(Split::Train);
+    let train_every = train_frames.len().div_ceil(test.len().max(1)).max(1);
+    let train_eval: Vec<&Frame> = train_frames.iter().step_by(train_every).collect();
+    let train_scores = evaluate(&mut renderer, &scene, &train_eval, registered, None)?;
     let report = Report {
         scene: ds.name.clone(),
         iters: args.iters,
@@ -268,9 +257,13 @@ pub fn run(args: &Args) -> Result<()> {
         gaussians: outcome.gaussians.len(),
         adapter: splat::gpu::describe(&renderer.ctx.info),
         test_views: test.len(),
-        psnr: mean(&psnrs),
-        ssim: mean(&ssims),
-        depth_median_abs_error_m: median(depth_err),
+        psnr: test_scores.psnr,
+        ssim: test_scores.ssim,
+        depth_median_abs_error_m: test_scores.depth_median_abs_error_m,
+        train_views: train_eval.len(),
+        train_psnr: train_scores.psnr,
+        train_ssim: train_scores.ssim,
+        train_depth_median_abs_error_m: train_scores.depth_median_abs_error_m,
         curve: outcome.curve,
     };
     let json = serde_json::to_string_pretty(&report)?;
@@ -285,5 +278,48 @@ pub fn run(args: &Args) -> Result<()> {
         report.ssim,
         report.depth_median_abs_error_m.map_or("n/a".into(), |e| format!("{:.2} cm", e * 100.0))
     );
+    eprintln!(
+        "training frames ({}): PSNR {:.2} dB, SSIM {:.3}, depth median error {}",
+        report.train_views,
+        report.train_psnr,
+        report.train_ssim,
+        report.train_depth_median_abs_error_m.map_or("n/a".into(), |e| format!("{:.2} cm", e * 100.0))
+    );
     Ok(())
+}
+
+/// Mean PSNR / SSIM and median depth error of renders at a set of frames.
+struct ViewScores {
+    psnr: f64,
+    ssim: f64,
+    depth_median_abs_error_m: Option<f64>,
+}
+
+/// Renders `frames` and scores them against their images (and depth when `registered`);
+/// the first [`PREVIEW_VIEWS`] are written as `render | truth` PNGs into `previews`.
+fn evaluate(renderer: &mut Renderer, scene: &GpuScene, frames: &[&Frame], registered: bool, previews: Option<&Path>) -> Result<ViewScores> {
+    let (mut psnrs, mut ssims, mut depth_err) = (Vec::new(), Vec::new(), Vec::new());
+    for (k, frame) in frames.iter().enumerate() {
+        let out = renderer.render(scene, &frame.camera, &RenderOptions::default())?;
+        let truth = frame.load_rgb()?;
+        let truth_f: Vec<f32> = truth.as_raw().iter().map(|&v| v as f32 / 255.0).collect();
+        let rgb: Vec<f32> = out.rgb.iter().map(|v| v.clamp(0.0, 1.0)).collect();
+        psnrs.push(psnr(&rgb, &truth_f));
+        ssims.push(ssim(&rgb, &truth_f, out.width, out.height));
+        if registered {
+            if let Some(gt) = frame.load_depth()? {
+                for ((d, a), t) in out.depth.iter().zip(&out.alpha).zip(&gt.metres) {
+                    if *t > 0.0 && *a > DEPTH_EVAL_MIN_ALPHA {
+                        depth_err.push((*d - *t).abs() as f64);
+                    }
+                }
+            }
+        }
+        if let Some(dir) = previews.filter(|_| k < PREVIEW_VIEWS) {
+            let name = Path::new(&frame.name).with_extension("").to_string_lossy().replace(['/', '\\'], "_");
+            splat::output::write_png(&dir.join(format!("{name}.png")), &side_by_side(&out.rgb8(), &truth))?;
+        }
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    Ok(ViewScores { psnr: mean(&psnrs), ssim: mean(&ssims), depth_median_abs_error_m: median(depth_err) })
 }

@@ -1,0 +1,169 @@
+//! Photometric augmentation of training images: torchvision's `ColorJitter` (brightness,
+//! contrast, saturation; no hue), applied to a copy of each training item every time it enters
+//! a batch, so the 200-odd real frames that are cycled many times per run do not look the
+//! same twice. The pose targets do not change: only the colours move.
+//!
+//! Semantics as `torchvision.transforms.functional` on RGB in [0, 1] (the order is fixed
+//! here, torchvision shuffles it):
+//! - brightness `f`: `x f`;
+//! - contrast `f`: `mean(gray) (1 - f) + x f` (one mean over the image);
+//! - saturation `f`: `gray (1 - f) + x f` (per pixel);
+//!
+//! each result clamped to [0, 1]; `gray = 0.299 r + 0.587 g + 0.114 b` (torchvision's
+//! `rgb_to_grayscale`), each factor uniform in `[max(0, 1 - s), 1 + s]`.
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::data::{Item, IMAGENET_MEAN, IMAGENET_STD};
+
+/// ITU-R 601 luma weights (torchvision `rgb_to_grayscale`).
+const GRAY_WEIGHTS: [f32; 3] = [0.299, 0.587, 0.114];
+
+/// Jitter strengths; 0 leaves that property alone.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ColourJitter {
+    pub brightness: f32,
+    pub contrast: f32,
+    pub saturation: f32,
+}
+
+/// The three factors drawn for one image.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct JitterFactors {
+    pub brightness: f32,
+    pub contrast: f32,
+    pub saturation: f32,
+}
+
+impl ColourJitter {
+    /// The same strength `s` for brightness, contrast and saturation.
+    pub fn uniform(s: f32) -> Self {
+        ColourJitter { brightness: s, contrast: s, saturation: s }
+    }
+
+    pub fn is_identity(&self) -> bool {
+        self.brightness == 0.0 && self.contrast == 0.0 && self.saturation == 0.0
+    }
+
+    pub fn sample(&self, rng: &mut impl Rng) -> JitterFactors {
+        let mut factor = |s: f32| if s > 0.0 { rng.random_range((1.0 - s).max(0.0)..=1.0 + s) } else { 1.0 };
+        JitterFactors { brightness: factor(self.brightness), contrast: factor(self.contrast), saturation: factor(self.saturation) }
+    }
+}
+
+/// A copy of `item` with freshly drawn jitter on its image.
+pub fn jittered(item: &Item, jitter: &ColourJitter, rng: &mut impl Rng) -> Item {
+    let mut out = item.clone();
+    jitter_normalised(&mut out.image_chw, &jitter.sample(rng));
+    out
+}
+
+/// Applies `f` to `rgb_3hw` (`[3, h, w]` planes in [0, 1]) in place.
+pub fn jitter_rgb(rgb_3hw: &mut [f32], f: &JitterFactors) {
+    let hw = rgb_3hw.len() / 3;
+    let gray = |px: &[f32], i: usize| GRAY_WEIGHTS[0] * px[i] + GRAY_WEIGHTS[1] * px[hw + i] + GRAY_WEIGHTS[2] * px[2 * hw + i];
+    for v in rgb_3hw.iter_mut() {
+        *v = (*v * f.brightness).clamp(0.0, 1.0);
+    }
+    if f.contrast != 1.0 {
+        let mean = (0..hw).map(|i| gray(rgb_3hw, i) as f64).sum::<f64>() as f32 / hw.max(1) as f32;
+        for v in rgb_3hw.iter_mut() {
+            *v = (mean * (1.0 - f.contrast) + *v * f.contrast).clamp(0.0, 1.0);
+        }
+    }
+    if f.saturation != 1.0 {
+        for i in 0..hw {
+            let g = gray(rgb_3hw, i);
+            for c in 0..3 {
+                let v = &mut rgb_3hw[c * hw + i];
+                *v = (g * (1.0 - f.saturation) + *v * f.saturation).clamp(0.0, 1.0);
+            }
+        }
+    }
+}
+
+/// [`jitter_rgb`] on ImageNet-normalised planes (the form [`crate::data::Item`] stores).
+pub fn jitter_normalised(chw: &mut [f32], f: &JitterFactors) {
+    let hw = chw.len() / 3;
+    for c in 0..3 {
+        for v in &mut chw[c * hw..(c + 1) * hw] {
+            *v = *v * IMAGENET_STD[c] + IMAGENET_MEAN[c];
+        }
+    }
+    jitter_rgb(chw, f);
+    for c in 0..3 {
+        for v in &mut chw[c * hw..(c + 1) * hw] {
+            *v = (*v - IMAGENET_MEAN[c]) / IMAGENET_STD[c];
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 2x1 image: pixel 0 = (0.2, 0.4, 0.6), pixel 1 = (0.8, 0.1, 0.5), as planes.
+    fn image() -> Vec<f32> {
+        vec![0.2, 0.8, 0.4, 0.1, 0.6, 0.5]
+    }
+
+    fn close(a: &[f32], b: &[f32]) -> bool {
+        a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6)
+    }
+
+    #[test]
+    fn unit_factors_change_nothing() {
+        let mut x = image();
+        jitter_rgb(&mut x, &JitterFactors { brightness: 1.0, contrast: 1.0, saturation: 1.0 });
+        assert!(close(&x, &image()));
+    }
+
+    #[test]
+    fn brightness_scales_and_clamps() {
+        let mut x = image();
+        jitter_rgb(&mut x, &JitterFactors { brightness: 1.5, contrast: 1.0, saturation: 1.0 });
+        // 0.8 * 1.5 = 1.2 clamps to 1.
+        assert!(close(&x, &[0.3, 1.0, 0.6, 0.15, 0.9, 0.75]), "{x:?}");
+    }
+
+    #[test]
+    fn contrast_blends_with_the_mean_gray() {
+        // gray: p0 = 0.0598 + 0.2348 + 0.0684 = 0.363, p1 = 0.2392 + 0.0587 + 0.057 = 0.3549.
+        let mean = (0.363f32 + 0.3549) / 2.0;
+        let mut x = image();
+        jitter_rgb(&mut x, &JitterFactors { brightness: 1.0, contrast: 0.5, saturation: 1.0 });
+        let want: Vec<f32> = image().iter().map(|v| mean * 0.5 + v * 0.5).collect();
+        assert!(close(&x, &want), "{x:?} vs {want:?}");
+    }
+
+    #[test]
+    fn zero_saturation_gives_gray() {
+        let mut x = image();
+        jitter_rgb(&mut x, &JitterFactors { brightness: 1.0, contrast: 1.0, saturation: 0.0 });
+        assert!(close(&x, &[0.363, 0.3549, 0.363, 0.3549, 0.363, 0.3549]), "{x:?}");
+    }
+
+    #[test]
+    fn normalised_round_trip_matches_rgb() {
+        let f = JitterFactors { brightness: 0.9, contrast: 1.2, saturation: 0.7 };
+        let mut rgb = image();
+        jitter_rgb(&mut rgb, &f);
+        let mut norm: Vec<f32> = image().iter().enumerate().map(|(i, v)| (v - IMAGENET_MEAN[i / 2]) / IMAGENET_STD[i / 2]).collect();
+        jitter_normalised(&mut norm, &f);
+        let back: Vec<f32> = norm.iter().enumerate().map(|(i, v)| v * IMAGENET_STD[i / 2] + IMAGENET_MEAN[i / 2]).collect();
+        assert!(close(&back, &rgb), "{back:?} vs {rgb:?}");
+    }
+
+    #[test]
+    fn factors_stay_in_range() {
+        let j = ColourJitter::uniform(0.4);
+        let mut rng = rand_pcg::Pcg64::new(7, 0);
+        for _ in 0..1000 {
+            let f = j.sample(&mut rng);
+            for v in [f.brightness, f.contrast, f.saturation] {
+                assert!((0.6..=1.4).contains(&v), "{v}");
+            }
+        }
+        assert_eq!(ColourJitter::uniform(0.0).sample(&mut rng), JitterFactors { brightness: 1.0, contrast: 1.0, saturation: 1.0 });
+    }
+}
