@@ -113,12 +113,11 @@ impl Camera {
     }
 }
 
-/// One camera as stored in a camera JSON file (DESIGN.md, "Files").
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-pub struct CameraRecord {
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub name: Option<String>,
-    /// Camera-to-world, row-major 4x4.
+/// A camera in the JSON form the project's files share (camera files, shard `KEY.json`,
+/// `synth info --json`): row-major camera-to-world, pinhole intrinsics, image size.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq)]
+pub struct CameraJson {
+    /// Camera-to-world, row-major 4x4 (OpenCV axes; translation = camera centre, metres).
     pub c2w: [[f64; 4]; 4],
     pub fx: f64,
     pub fy: f64,
@@ -128,30 +127,35 @@ pub struct CameraRecord {
     pub height: u32,
 }
 
+impl CameraJson {
+    pub fn camera(&self) -> Camera {
+        Camera { c2w: mat4_from_rows(&self.c2w), fx: self.fx, fy: self.fy, cx: self.cx, cy: self.cy, width: self.width, height: self.height }
+    }
+}
+
+impl From<&Camera> for CameraJson {
+    fn from(c: &Camera) -> Self {
+        CameraJson { c2w: mat4_to_rows(&c.c2w), fx: c.fx, fy: c.fy, cx: c.cx, cy: c.cy, width: c.width, height: c.height }
+    }
+}
+
+/// One camera as stored in a camera JSON file (DESIGN.md, "Files"): [`CameraJson`] and an
+/// optional name.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct CameraRecord {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    #[serde(flatten)]
+    pub pinhole: CameraJson,
+}
+
 impl CameraRecord {
     pub fn camera(&self) -> Camera {
-        Camera {
-            c2w: mat4_from_rows(&self.c2w),
-            fx: self.fx,
-            fy: self.fy,
-            cx: self.cx,
-            cy: self.cy,
-            width: self.width,
-            height: self.height,
-        }
+        self.pinhole.camera()
     }
 
     pub fn from_camera(camera: &Camera, name: Option<String>) -> Self {
-        CameraRecord {
-            name,
-            c2w: mat4_to_rows(&camera.c2w),
-            fx: camera.fx,
-            fy: camera.fy,
-            cx: camera.cx,
-            cy: camera.cy,
-            width: camera.width,
-            height: camera.height,
-        }
+        CameraRecord { name, pinhole: camera.into() }
     }
 }
 
@@ -249,7 +253,7 @@ mod tests {
         let e = parse_cameras(&nan, "x.json").unwrap_err().to_string();
         assert!(e.contains("x.json") && e.contains("fx"), "{e}");
         let mut rec = CameraRecord::from_camera(&cam(), None);
-        rec.c2w[0][0] *= 2.0;
+        rec.pinhole.c2w[0][0] *= 2.0;
         let e = parse_cameras(&serde_json::to_string(&rec).unwrap(), "y.json").unwrap_err().to_string();
         assert!(e.contains("not a rotation"), "{e}");
         assert!(parse_cameras("[]", "z.json").unwrap_err().to_string().contains("no camera"));

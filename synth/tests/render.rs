@@ -114,7 +114,7 @@ fn render_writes_a_complete_verified_shard_set_and_resumes() {
     // Real frames keep their ground-truth pose (intrinsics rescaled 64x48 -> 32x24).
     let f0 = &ds.frames(Split::Train)[0];
     assert_eq!(real[0].meta.camera().c2w, f0.camera.c2w);
-    assert_eq!(real[0].meta.fx, f0.camera.fx / 2.0);
+    assert_eq!(real[0].meta.pinhole.fx, f0.camera.fx / 2.0);
     assert!(out.join("contact-sheet.png").is_file());
     let sheet = image::open(out.join("contact-sheet.png")).unwrap();
     assert_eq!(sheet.height(), 6 * 24 + 7 * 2, "2 real + 4 synthetic rows");

@@ -22,13 +22,7 @@ fn sample(i: usize, domain: Domain) -> Sample {
     Sample {
         key: format!("{}-{i:04}", domain.as_str()),
         meta: SampleMeta {
-            c2w: splat::camera::mat4_to_rows(&c2w),
-            fx: cam.fx,
-            fy: cam.fy,
-            cx: cam.cx,
-            cy: cam.cy,
-            width: w,
-            height: h,
+            pinhole: splat::camera::CameraJson { c2w: splat::camera::mat4_to_rows(&c2w), fx: cam.fx, fy: cam.fy, cx: cam.cx, cy: cam.cy, width: w, height: h },
             grid: g,
             domain,
             source: format!("seq-01/frame-{i:06}.color.png"),

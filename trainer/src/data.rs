@@ -134,10 +134,10 @@ pub fn load_samples(dir: &Path, domain: Domain, verify: bool) -> Result<Vec<Samp
 /// Items of a sample list; all must share one image size and grid.
 pub fn make_set(samples: &[Sample], norm: &SceneNorm) -> Result<Set> {
     let Some(first) = samples.first() else { bail!("no samples") };
-    let (width, height, grid) = (first.meta.width as usize, first.meta.height as usize, first.meta.grid as usize);
+    let (width, height, grid) = (first.meta.pinhole.width as usize, first.meta.pinhole.height as usize, first.meta.grid as usize);
     for s in samples {
-        if (s.meta.width as usize, s.meta.height as usize, s.meta.grid as usize) != (width, height, grid) {
-            bail!("sample {} is {}x{} with a {} grid; the set is {width}x{height} with a {grid} grid", s.key, s.meta.width, s.meta.height, s.meta.grid);
+        if (s.meta.pinhole.width as usize, s.meta.pinhole.height as usize, s.meta.grid as usize) != (width, height, grid) {
+            bail!("sample {} is {}x{} with a {} grid; the set is {width}x{height} with a {grid} grid", s.key, s.meta.pinhole.width, s.meta.pinhole.height, s.meta.grid);
         }
     }
     Ok(Set { items: samples.iter().map(|s| item_from_sample(s, norm)).collect(), width, height, grid })

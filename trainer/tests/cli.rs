@@ -39,7 +39,7 @@ fn write_shards(scene: &Path, dir: &Path) -> PathBuf {
         let f32s = |v: Vec<glam::DVec3>| v.iter().map(|p| [p.x as f32, p.y as f32, p.z as f32]).collect();
         w.append(&Sample {
             key: format!("real{i:04}"),
-            meta: SampleMeta { c2w: splat::camera::mat4_to_rows(&cam.c2w), fx: cam.fx, fy: cam.fy, cx: cam.cx, cy: cam.cy, width: SIZE, height: SIZE, grid: GRID, domain: Domain::Real, source: f.name.clone() },
+            meta: SampleMeta { pinhole: splat::camera::CameraJson { c2w: splat::camera::mat4_to_rows(&cam.c2w), fx: cam.fx, fy: cam.fy, cx: cam.cx, cy: cam.cy, width: SIZE, height: SIZE }, grid: GRID, domain: Domain::Real, source: f.name.clone() },
             rgb: f.load_rgb().unwrap(),
             depth: vec![0.0; (SIZE * SIZE) as usize],
             rays: f32s(synth::maps::world_rays(&cam.c2w, &d)),

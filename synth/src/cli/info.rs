@@ -52,14 +52,8 @@ pub struct SplitInfo {
 pub struct FrameInfo {
     pub name: String,
     pub split: Split,
-    /// Camera-to-world, row-major 4x4 (OpenCV axes).
-    pub c2w: [[f64; 4]; 4],
-    pub fx: f64,
-    pub fy: f64,
-    pub cx: f64,
-    pub cy: f64,
-    pub width: u32,
-    pub height: u32,
+    #[serde(flatten)]
+    pub pinhole: splat::camera::CameraJson,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub depth: Option<String>,
 }
@@ -88,13 +82,7 @@ impl Info {
                 .map(|f| FrameInfo {
                     name: f.name.clone(),
                     split: f.split,
-                    c2w: splat::camera::mat4_to_rows(&f.camera.c2w),
-                    fx: f.camera.fx,
-                    fy: f.camera.fy,
-                    cx: f.camera.cx,
-                    cy: f.camera.cy,
-                    width: f.camera.width,
-                    height: f.camera.height,
+                    pinhole: (&f.camera).into(),
                     depth: f.depth.as_ref().map(|r| r.path.display().to_string()),
                 })
                 .collect()

@@ -239,7 +239,7 @@ fn render_shard(setup: &Setup, maker: &mut SampleMaker, dir: &Path, shard: &Shar
         let sample = maker.make(&job)?;
         if shard.domain == Domain::Real && render::has_registered_depth(job.frame) {
             if let Some(truth) = job.frame.load_depth()? {
-                depth_medians.extend(render::median(render::depth_abs_errors(&sample.depth, sample.meta.width, sample.meta.height, &truth)));
+                depth_medians.extend(render::median(render::depth_abs_errors(&sample.depth, sample.meta.pinhole.width, sample.meta.pinhole.height, &truth)));
             }
         }
         let t = Instant::now();

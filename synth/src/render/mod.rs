@@ -197,13 +197,7 @@ impl SampleMaker {
         let d_cam = self.d_cam(&cam).to_vec();
         let f32x3 = |v: Vec<DVec3>| v.into_iter().map(|p| p.as_vec3().to_array()).collect::<Vec<[f32; 3]>>();
         let meta = SampleMeta {
-            c2w: splat::camera::mat4_to_rows(&cam.c2w),
-            fx: cam.fx,
-            fy: cam.fy,
-            cx: cam.cx,
-            cy: cam.cy,
-            width: cam.width,
-            height: cam.height,
+            pinhole: (&cam).into(),
             grid,
             domain: job.domain,
             source: job.frame.name.clone(),

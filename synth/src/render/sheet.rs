@@ -30,7 +30,7 @@ pub fn turbo(x: f32) -> [u8; 3] {
 }
 
 fn depth_image(s: &Sample) -> image::RgbImage {
-    let (w, h) = (s.meta.width, s.meta.height);
+    let (w, h) = (s.meta.pinhole.width, s.meta.pinhole.height);
     let valid = s.depth.iter().copied().filter(|d| *d > 0.0);
     let (lo, hi) = valid.fold((f32::INFINITY, 0.0f32), |(lo, hi), d| (lo.min(d), hi.max(d)));
     let span = (hi - lo).max(1e-6);
@@ -52,8 +52,8 @@ fn map_image(values: &[[f32; 3]], n: u32, w: u32, h: u32, colour: impl Fn([f32; 
 /// The sheet of `samples`; `points_box` normalises the point maps.
 pub fn contact_sheet(samples: &[Sample], points_box: &Bounds) -> image::RgbImage {
     let Some(first) = samples.first() else { return image::RgbImage::new(1, 1) };
-    let scale = (MAX_TILE_WIDTH as f32 / first.meta.width as f32).min(1.0);
-    let (tw, th) = (((first.meta.width as f32 * scale) as u32).max(1), ((first.meta.height as f32 * scale) as u32).max(1));
+    let scale = (MAX_TILE_WIDTH as f32 / first.meta.pinhole.width as f32).min(1.0);
+    let (tw, th) = (((first.meta.pinhole.width as f32 * scale) as u32).max(1), ((first.meta.pinhole.height as f32 * scale) as u32).max(1));
     let rows = samples.len() as u32;
     let mut sheet = image::RgbImage::from_pixel(4 * tw + 5 * GAP, rows * th + (rows + 1) * GAP, GAP_COLOUR);
     let (lo, size) = (points_box.min.as_vec3(), points_box.size().as_vec3().max(glam::Vec3::splat(1e-6)));

@@ -4,7 +4,6 @@
 use std::io::Cursor;
 use std::path::Path;
 
-use splat::camera::MAX_IMAGE_SIDE;
 
 use super::{Sample, SampleMeta, ShardError, MAX_GRID};
 
@@ -16,14 +15,15 @@ const PNG_COMPRESSION: image::codecs::png::CompressionType = image::codecs::png:
 pub fn encode(sample: &Sample) -> anyhow::Result<Vec<(&'static str, Vec<u8>)>> {
     let m = &sample.meta;
     anyhow::ensure!(super::is_valid_key(&sample.key), "sample key {:?} is not [A-Za-z0-9_-]+", sample.key);
-    anyhow::ensure!(sample.rgb.dimensions() == (m.width, m.height), "{}: rgb is not {}x{}", sample.key, m.width, m.height);
-    anyhow::ensure!(sample.depth.len() == (m.width * m.height) as usize, "{}: depth is not {}x{}", sample.key, m.width, m.height);
+    let (w, h) = (m.pinhole.width, m.pinhole.height);
+    anyhow::ensure!(sample.rgb.dimensions() == (w, h), "{}: rgb is not {w}x{h}", sample.key);
+    anyhow::ensure!(sample.depth.len() == (w * h) as usize, "{}: depth is not {w}x{h}", sample.key);
     let n = (m.grid * m.grid) as usize;
     anyhow::ensure!(sample.rays.len() == n && sample.points.len() == n, "{}: maps are not {g}x{g}", sample.key, g = m.grid);
     Ok(vec![
         ("json", serde_json::to_vec(m)?),
         ("rgb.png", encode_png(&sample.rgb)?),
-        ("depth.exr", encode_exr_gray(m.width, m.height, &sample.depth)?),
+        ("depth.exr", encode_exr_gray(w, h, &sample.depth)?),
         ("rays.exr", encode_exr_rgb(m.grid, &sample.rays)?),
         ("points.exr", encode_exr_rgb(m.grid, &sample.points)?),
     ])
@@ -64,9 +64,9 @@ pub fn decode(shard: &Path, key: &str, members: &[Vec<u8>; 5]) -> Result<Sample,
     let bad = |suffix: &str, problem: String| ShardError::member(shard, &name(suffix), problem);
     let meta: SampleMeta = serde_json::from_slice(&members[0]).map_err(|e| bad("json", format!("not a sample description: {e}")))?;
     check_meta(&meta).map_err(|p| bad("json", p))?;
-    let (w, h, g) = (meta.width as usize, meta.height as usize, meta.grid as usize);
+    let (w, h, g) = (meta.pinhole.width as usize, meta.pinhole.height as usize, meta.grid as usize);
 
-    let rgb = decode_png(&members[1], (meta.width, meta.height)).map_err(|p| bad("rgb.png", p))?;
+    let rgb = decode_png(&members[1], (meta.pinhole.width, meta.pinhole.height)).map_err(|p| bad("rgb.png", p))?;
     let depth = decode_exr(&members[2], &["Y"], (w, h)).map_err(|p| bad("depth.exr", p))?;
     let rays = decode_exr(&members[3], &["R", "G", "B"], (g, g)).map_err(|p| bad("rays.exr", p))?;
     let points = decode_exr(&members[4], &["R", "G", "B"], (g, g)).map_err(|p| bad("points.exr", p))?;
@@ -85,13 +85,13 @@ fn decode_png(bytes: &[u8], size: (u32, u32)) -> Result<image::RgbImage, String>
 }
 
 fn check_meta(m: &SampleMeta) -> Result<(), String> {
-    if m.width == 0 || m.height == 0 || m.width > MAX_IMAGE_SIDE || m.height > MAX_IMAGE_SIDE {
-        return Err(format!("image size {}x{} is outside 1..={MAX_IMAGE_SIDE}", m.width, m.height));
+    // The camera's own check covers the image size (1..=MAX_IMAGE_SIDE) and the intrinsics.
+    m.camera().validate()?;
+    let side = m.pinhole.width.min(m.pinhole.height);
+    if m.grid == 0 || m.grid > MAX_GRID || m.grid > side {
+        return Err(format!("grid {} is outside 1..={}", m.grid, MAX_GRID.min(side)));
     }
-    if m.grid == 0 || m.grid > MAX_GRID || m.grid > m.width.min(m.height) {
-        return Err(format!("grid {} is outside 1..={}", m.grid, MAX_GRID.min(m.width.min(m.height))));
-    }
-    m.camera().validate()
+    Ok(())
 }
 
 /// The named channels of a single-layer EXR, interleaved per pixel, after checking that the

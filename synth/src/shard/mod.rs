@@ -69,14 +69,9 @@ impl std::fmt::Display for Domain {
 /// `KEY.json`: everything about a sample except its pixels.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SampleMeta {
-    /// Camera-to-world, row-major 4x4 (OpenCV axes; translation = camera centre, metres).
-    pub c2w: [[f64; 4]; 4],
-    pub fx: f64,
-    pub fy: f64,
-    pub cx: f64,
-    pub cy: f64,
-    pub width: u32,
-    pub height: u32,
+    /// Pose, intrinsics at the stored size, and that size.
+    #[serde(flatten)]
+    pub pinhole: splat::camera::CameraJson,
     /// Patch grid side N of the ray and point maps.
     pub grid: u32,
     pub domain: Domain,
@@ -86,15 +81,7 @@ pub struct SampleMeta {
 
 impl SampleMeta {
     pub fn camera(&self) -> splat::camera::Camera {
-        splat::camera::Camera {
-            c2w: splat::camera::mat4_from_rows(&self.c2w),
-            fx: self.fx,
-            fy: self.fy,
-            cx: self.cx,
-            cy: self.cy,
-            width: self.width,
-            height: self.height,
-        }
+        self.pinhole.camera()
     }
 }
 
