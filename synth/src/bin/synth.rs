@@ -31,6 +31,8 @@ enum Command {
     /// Render the real frames and perturbed novel views (RGB, depth, ray and point maps) into
     /// WebDataset shards; resumes, and can be split over machines (--shard-index/--num-shards).
     Render(cli::render::Args),
+    /// Score a Gaussian model on a split: PSNR (plain and colour-corrected), SSIM, depth error.
+    Score(cli::score::Args),
     /// Merge the part manifests of a split render into manifest.json and verify every shard.
     Manifest(cli::manifest::Args),
     /// Views per second of `synth render`, rendering and writing timed separately.
@@ -50,6 +52,7 @@ fn main() -> ExitCode {
         Command::Fit(a) => cli::fit::run(a),
         Command::Render(a) => cli::render::run(a),
         Command::Manifest(a) => cli::manifest::run(a),
+        Command::Score(a) => cli::score::run(a),
         Command::BenchRender(a) => cli::bench_render::run(a),
         Command::Compare(a) => cli::compare::run(a),
     };

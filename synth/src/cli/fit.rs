@@ -10,24 +10,21 @@ use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 use splat::fit::adam::{AdamConfig, ParamGroup};
-use splat::fit::loss::{psnr, ssim, LossConfig};
+use splat::fit::loss::LossConfig;
 use splat::fit::mcmc::McmcConfig;
 use splat::fit::run::{fit, scene_scale, Checkpoint, FitConfig, FitEvent, TrainView};
 use splat::gpu::GpuContext;
 use splat::output::write_atomic;
-use splat::render::{GpuScene, RenderOptions, Renderer};
+use splat::render::Renderer;
 
-use crate::dataset::{Dataset, DatasetArgs, Frame, Split};
+use super::score::{evaluate, registered_depth};
+use crate::dataset::{DatasetArgs, Frame, Split};
 use crate::init::{dataset_points, gaussians_from_points, InitConfig};
 
 /// Default steps on a CPU (lavapipe): a tenth of gsplat's 30k, the schedule scaled with it.
 pub const DEFAULT_ITERS: u32 = 3_000;
 /// Default Gaussian budget on a CPU.
 pub const DEFAULT_CAP_MAX: usize = 100_000;
-/// Test views rendered beside their ground truth in `renders/`.
-const PREVIEW_VIEWS: usize = 4;
-/// Rendered alpha above which a pixel's expected depth counts in the depth error.
-const DEPTH_EVAL_MIN_ALPHA: f32 = 0.5;
 
 #[derive(Clone, Debug, clap::Args)]
 pub struct Args {
@@ -92,6 +89,9 @@ struct Report {
     adapter: String,
     test_views: usize,
     psnr: f64,
+    /// PSNR after the least-squares affine colour map of each render onto its image (see
+    /// `synth score`): what is left once the test sequence's unknown exposure is factored out.
+    psnr_color_corrected: f64,
     ssim: f64,
     /// Median |rendered depth - ground truth| over valid pixels with alpha > 0.5 (metres).
     depth_median_abs_error_m: Option<f64>,
@@ -108,15 +108,6 @@ fn train_view(frame: &Frame, with_depth: bool) -> Result<TrainView> {
     let rgb: Vec<f32> = rgb.as_raw().iter().map(|&v| v as f32 / 255.0).collect();
     let depth = if with_depth { frame.load_depth()?.map(|d| d.metres) } else { None };
     Ok(TrainView { name: frame.name.clone(), camera: frame.camera, rgb, depth })
-}
-
-/// Depth registered to the colour camera (same intrinsics and size), as in the procedural
-/// scene; 7-Scenes depth lives in its own camera and is not used as a per-pixel target.
-fn registered_depth(ds: &Dataset) -> bool {
-    ds.frames(Split::Train)
-        .first()
-        .and_then(|f| f.depth.as_ref().map(|d| d.camera == f.camera))
-        .unwrap_or(false)
 }
 
 fn checkpoint_dir(out: &Path) -> PathBuf {
@@ -163,23 +154,6 @@ fn load_checkpoint(out: &Path, key: &RunKey) -> Result<Option<Checkpoint>> {
         at += 2 * len;
     }
     Ok(Some(c))
-}
-
-/// `render | ground truth` side by side.
-fn side_by_side(render: &image::RgbImage, truth: &image::RgbImage) -> image::RgbImage {
-    let (w, h) = render.dimensions();
-    let mut out = image::RgbImage::new(2 * w, h);
-    image::imageops::replace(&mut out, render, 0, 0);
-    image::imageops::replace(&mut out, truth, w as i64, 0);
-    out
-}
-
-fn median(mut v: Vec<f64>) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(|a, b| a.total_cmp(b));
-    Some(v[v.len() / 2])
 }
 
 pub fn run(args: &Args) -> Result<()> {
@@ -258,6 +232,7 @@ pub fn run(args: &Args) -> Result<()> {
         adapter: splat::gpu::describe(&renderer.ctx.info),
         test_views: test.len(),
         psnr: test_scores.psnr,
+        psnr_color_corrected: test_scores.psnr_color_corrected,
         ssim: test_scores.ssim,
         depth_median_abs_error_m: test_scores.depth_median_abs_error_m,
         train_views: train_eval.len(),
@@ -269,12 +244,13 @@ pub fn run(args: &Args) -> Result<()> {
     let json = serde_json::to_string_pretty(&report)?;
     write_atomic(&args.out.join("report.json"), |tmp| Ok(std::fs::write(tmp, &json)?))?;
     eprintln!(
-        "{}: {} steps in {:.0} s, {} Gaussians; test PSNR {:.2} dB, SSIM {:.3}, depth median error {}",
+        "{}: {} steps in {:.0} s, {} Gaussians; test PSNR {:.2} dB ({:.2} dB colour-corrected), SSIM {:.3}, depth median error {}",
         ds.name,
         outcome.steps_run,
         outcome.seconds,
         report.gaussians,
         report.psnr,
+        report.psnr_color_corrected,
         report.ssim,
         report.depth_median_abs_error_m.map_or("n/a".into(), |e| format!("{:.2} cm", e * 100.0))
     );
@@ -286,40 +262,4 @@ pub fn run(args: &Args) -> Result<()> {
         report.train_depth_median_abs_error_m.map_or("n/a".into(), |e| format!("{:.2} cm", e * 100.0))
     );
     Ok(())
-}
-
-/// Mean PSNR / SSIM and median depth error of renders at a set of frames.
-struct ViewScores {
-    psnr: f64,
-    ssim: f64,
-    depth_median_abs_error_m: Option<f64>,
-}
-
-/// Renders `frames` and scores them against their images (and depth when `registered`);
-/// the first [`PREVIEW_VIEWS`] are written as `render | truth` PNGs into `previews`.
-fn evaluate(renderer: &mut Renderer, scene: &GpuScene, frames: &[&Frame], registered: bool, previews: Option<&Path>) -> Result<ViewScores> {
-    let (mut psnrs, mut ssims, mut depth_err) = (Vec::new(), Vec::new(), Vec::new());
-    for (k, frame) in frames.iter().enumerate() {
-        let out = renderer.render(scene, &frame.camera, &RenderOptions::default())?;
-        let truth = frame.load_rgb()?;
-        let truth_f: Vec<f32> = truth.as_raw().iter().map(|&v| v as f32 / 255.0).collect();
-        let rgb: Vec<f32> = out.rgb.iter().map(|v| v.clamp(0.0, 1.0)).collect();
-        psnrs.push(psnr(&rgb, &truth_f));
-        ssims.push(ssim(&rgb, &truth_f, out.width, out.height));
-        if registered {
-            if let Some(gt) = frame.load_depth()? {
-                for ((d, a), t) in out.depth.iter().zip(&out.alpha).zip(&gt.metres) {
-                    if *t > 0.0 && *a > DEPTH_EVAL_MIN_ALPHA {
-                        depth_err.push((*d - *t).abs() as f64);
-                    }
-                }
-            }
-        }
-        if let Some(dir) = previews.filter(|_| k < PREVIEW_VIEWS) {
-            let name = Path::new(&frame.name).with_extension("").to_string_lossy().replace(['/', '\\'], "_");
-            splat::output::write_png(&dir.join(format!("{name}.png")), &side_by_side(&out.rgb8(), &truth))?;
-        }
-    }
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
-    Ok(ViewScores { psnr: mean(&psnrs), ssim: mean(&ssims), depth_median_abs_error_m: median(depth_err) })
 }

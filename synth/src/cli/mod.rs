@@ -11,3 +11,4 @@ pub mod init;
 pub mod make_scene;
 pub mod manifest;
 pub mod render;
+pub mod score;
