@@ -32,9 +32,9 @@ run="${run:-runs/$scene}"
 
 if [ "$scene" = procedural ]; then
   : "${SCENE_WIDTH:=160}" "${SCENE_HEIGHT:=120}" "${SCENE_FRAMES:=100}"
-  : "${FIT_INIT_POINTS:=6000}" "${FIT_ITERS:=400}" "${FIT_CAP_MAX:=10000}"
-  : "${RENDER_VIEWS:=400}" "${RENDER_WIDTH:=128}" "${RENDER_HEIGHT:=96}"
-  : "${TRAIN_EPOCHS:=6}" "${TRAIN_BATCH:=4}" "${TRAIN_MAX_SYNTHETIC:=200}" "${TRAIN_BACKBONE:=nano}"
+  : "${FIT_INIT_POINTS:=6000}" "${FIT_ITERS:=600}" "${FIT_CAP_MAX:=10000}"
+  : "${RENDER_VIEWS:=1600}" "${RENDER_WIDTH:=128}" "${RENDER_HEIGHT:=96}"
+  : "${TRAIN_EPOCHS:=2}" "${TRAIN_BATCH:=4}" "${TRAIN_MAX_SYNTHETIC:=0}" "${TRAIN_BACKBONE:=nano}"
   : "${EVAL_STRIDE:=4}"
 else
   : "${FIT_INIT_POINTS:=50000}" "${FIT_ITERS:=3000}" "${FIT_CAP_MAX:=200000}"
@@ -63,21 +63,36 @@ timings="$run/timings.tsv"
 [ -f "$timings" ] || printf 'stage\tseconds\n' >"$timings"
 
 mkdir -p "$run/.done"
-# stage NAME CMD...: runs CMD unless stage NAME finished in an earlier run, and records its wall
-# time. A stage killed half-way reruns; the commands themselves resume (fit, render, trainer fit).
+# stage NAME OUTPUT CMD...: runs CMD unless stage NAME finished in an earlier run with the same
+# command (binary folder aside) and every stage before it was reused; records its wall time
+# (replacing an earlier run's line). A stage that must run again because its command or an
+# earlier stage changed starts from an empty OUTPUT; one killed half-way (no marker) keeps
+# OUTPUT, and the commands resume from it (fit, render, trainer fit).
+changed=0
 stage() {
-  local name="$1"; shift
-  if [ -e "$run/.done/$name" ]; then echo "== $name: done in an earlier run"; return; fi
+  local name="$1" output="$2"; shift 2
+  local marker="$run/.done/$name" want="${1##*/} ${*:2}"
+  if [ -e "$marker" ] && [ "$changed" = 0 ] && [ "$(cat "$marker")" = "$want" ]; then
+    echo "== $name: done in an earlier run"; return
+  fi
+  if [ -e "$marker" ] || [ "$changed" = 1 ]; then
+    echo "== $name: its settings or an earlier stage changed since the last run: starting afresh"
+    rm -rf "$output"
+  fi
+  changed=1
+  rm -f "$marker"
   echo "== $name"
   local t0; t0=$(date +%s.%N)
   "$@"
-  printf '%s\t%.1f\n' "$name" "$(echo "$(date +%s.%N) - $t0" | bc)" >>"$timings"
-  touch "$run/.done/$name"
+  local seconds; seconds=$(echo "$(date +%s.%N) - $t0" | bc)
+  awk -F'\t' -v s="$name" '$1 != s' "$timings" >"$timings.tmp" && mv "$timings.tmp" "$timings"
+  printf '%s\t%.1f\n' "$name" "$seconds" >>"$timings"
+  printf '%s\n' "$want" >"$marker"
 }
 
 if [ "$scene" = procedural ]; then
   scene_dir="$run/scene"
-  stage make-scene "$bin/synth" make-scene --out "$scene_dir" \
+  stage make-scene "$scene_dir" "$bin/synth" make-scene --out "$scene_dir" \
     --width "$SCENE_WIDTH" --height "$SCENE_HEIGHT" --frames "$SCENE_FRAMES"
   scene_args=(--scene "$scene_dir")
 else
@@ -86,19 +101,19 @@ else
 fi
 "$bin/synth" info "${scene_args[@]}"
 
-stage init "$bin/synth" init "${scene_args[@]}" --max-points "$FIT_INIT_POINTS" --out "$run/init.ply"
-stage fit "$bin/synth" fit "${scene_args[@]}" --init "$run/init.ply" \
+stage init "$run/init.ply" "$bin/synth" init "${scene_args[@]}" --max-points "$FIT_INIT_POINTS" --out "$run/init.ply"
+stage fit "$run/fit" "$bin/synth" fit "${scene_args[@]}" --init "$run/init.ply" \
   --iters "$FIT_ITERS" --cap-max "$FIT_CAP_MAX" --checkpoint-every 100 --out "$run/fit"
-stage render "$bin/synth" render "${scene_args[@]}" --splat "$run/fit/scene.ply" \
+stage render "$run/shards" "$bin/synth" render "${scene_args[@]}" --splat "$run/fit/scene.ply" \
   --out "$run/shards" --width "$RENDER_WIDTH" --height "$RENDER_HEIGHT" --views "$RENDER_VIEWS"
 val_args=(--val-scene "${scene_args[1]}")
 [ -n "$data_root" ] && val_args+=(--val-data-root "$data_root")
-stage trainer-fit "$bin/trainer" fit --shards "$run/shards" \
+stage trainer-fit "$run/grloc" "$bin/trainer" fit --shards "$run/shards" \
   --out "$run/grloc" --backbone "$TRAIN_BACKBONE" --epochs "$TRAIN_EPOCHS" --batch-size "$TRAIN_BATCH" \
   --max-synthetic "$TRAIN_MAX_SYNTHETIC" "${val_args[@]}"
-stage trainer-eval "$bin/trainer" eval --checkpoint "$run/grloc" "${scene_args[@]}" \
+stage trainer-eval "$run/grloc/poses.json" "$bin/trainer" eval --checkpoint "$run/grloc" "${scene_args[@]}" \
   --split test --test-stride "$EVAL_STRIDE" --out "$run/grloc/poses.json"
-stage refine "$bin/refine" --init "$run/grloc/poses.json" --splat "$run/fit/scene.ply" \
+stage refine "$run/grloc/refined.json" "$bin/refine" --init "$run/grloc/poses.json" --splat "$run/fit/scene.ply" \
   "${scene_args[@]}" --test-stride "$EVAL_STRIDE" --out "$run/grloc/refined.json"
 
 "$bin/synth" compare "GRLoc=$run/grloc/poses.json" "GRLoc_ref=$run/grloc/refined.json" --out "$run/results.md"

@@ -47,12 +47,18 @@ fn bin_dir() -> PathBuf {
 }
 
 fn pipeline(run: &Path) -> String {
+    pipeline_with(run, &[])
+}
+
+/// The pipeline with `TINY` and then `overrides` in its environment.
+fn pipeline_with(run: &Path, overrides: &[(&str, &str)]) -> String {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/pipeline.sh");
     let out = Command::new("bash")
         .arg(&script)
         .arg("--run")
         .arg(run)
         .envs(TINY.iter().copied())
+        .envs(overrides.iter().copied())
         .env("GRLOC_BIN", bin_dir())
         .output()
         .expect("running scripts/pipeline.sh");
@@ -134,6 +140,22 @@ fn pipeline_end_to_end_on_a_tiny_procedural_scene() {
         assert!(log.contains(&format!("== {s}: done in an earlier run")), "{s} reran:\n{log}");
     }
     assert_eq!(std::fs::read(run.join("results.md")).unwrap(), table);
+
+    // A changed setting reruns its stage and the later ones, afresh, and reuses the rest.
+    let log = pipeline_with(&run, &[("EVAL_STRIDE", "2")]);
+    let (reused, rerun) = STAGES.split_at(STAGES.iter().position(|s| *s == "trainer-eval").unwrap());
+    for s in reused {
+        assert!(log.contains(&format!("== {s}: done in an earlier run")), "{s} reran:\n{log}");
+    }
+    for s in rerun {
+        assert!(log.contains(&format!("== {s}: its settings or an earlier stage changed")), "{s} was not rerun:\n{log}");
+    }
+    let ds = synth::dataset::Dataset::load(&run.join("scene"), &synth::dataset::LoadOptions::default()).unwrap();
+    let test_frames = ds.frames(synth::dataset::Split::Test).len();
+    for file in ["poses.json", "refined.json"] {
+        let poses = read_poses(&run.join("grloc").join(file)).unwrap();
+        assert_eq!(poses.poses.len(), test_frames.div_ceil(2), "{file} after EVAL_STRIDE=2");
+    }
 
     // Refinement lowers the error from a start inside its basin. The network above is metres
     // off (a few training steps), which no render-and-match recovers from, so the start here is
