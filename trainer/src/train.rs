@@ -166,6 +166,7 @@ impl State {
 }
 
 pub fn run(args: &FitArgs) -> Result<()> {
+    anyhow::ensure!(args.jitter.is_finite() && args.jitter >= 0.0, "--jitter {} must be a finite strength >= 0", args.jitter);
     let devices = args.backend.train_devices(&args.devices).map_err(anyhow::Error::msg)?;
     let device = devices[0].clone();
     let (real, synthetic, norm) = load_sets(args)?;
@@ -334,6 +335,7 @@ fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<
     let sw = switches(args.variant);
     let (mut loss_sum, mut count) = (0.0f32, 0usize);
     let mut last_terms = Vec::new();
+    let jitter = ColourJitter::uniform(args.jitter);
     for chunk in main.chunks(args.batch_size) {
         let progress = state.meta.step as f64 / total_steps.max(1) as f64;
         let lambda = (2.0 / (1.0 + (-GRL_RAMP * progress).exp()) - 1.0) as f32;
@@ -354,7 +356,6 @@ fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<
             }
             None => items.extend(chunk.iter().map(|&i| &real.items[i])),
         }
-        let jitter = ColourJitter::uniform(args.jitter);
         let jittered: Vec<Item>;
         if !jitter.is_identity() {
             jittered = items.iter().map(|it| augment::jittered(it, &jitter, &mut rng)).collect();

@@ -17,7 +17,7 @@ use splat::gpu::GpuContext;
 use splat::output::write_atomic;
 use splat::render::Renderer;
 
-use super::score::{evaluate, registered_depth};
+use super::score::{evaluate, registered_depth, ViewScores};
 use crate::dataset::{DatasetArgs, Frame, Split};
 use crate::init::{dataset_points, gaussians_from_points, InitConfig};
 
@@ -87,19 +87,12 @@ struct Report {
     seconds_per_step: f64,
     gaussians: usize,
     adapter: String,
-    test_views: usize,
-    psnr: f64,
-    /// PSNR after the least-squares affine colour map of each render onto its image (see
-    /// `synth score`): what is left once the test sequence's unknown exposure is factored out.
-    psnr_color_corrected: f64,
-    ssim: f64,
-    /// Median |rendered depth - ground truth| over valid pixels with alpha > 0.5 (metres).
-    depth_median_abs_error_m: Option<f64>,
-    /// The same scores on every k-th training frame (about as many as test views).
-    train_views: usize,
-    train_psnr: f64,
-    train_ssim: f64,
-    train_depth_median_abs_error_m: Option<f64>,
+    /// Held-out scores (every `--test-every`-th test frame) at the top level: `views`, `psnr`,
+    /// `psnr_color_corrected` (see `synth score`), `ssim`, `depth_median_abs_error_m`.
+    #[serde(flatten)]
+    test: ViewScores,
+    /// The same on every k-th training frame (about as many as test views).
+    train: ViewScores,
     curve: Vec<(u32, f64)>,
 }
 
@@ -230,36 +223,14 @@ pub fn run(args: &Args) -> Result<()> {
         seconds_per_step: outcome.seconds / outcome.steps_run.max(1) as f64,
         gaussians: outcome.gaussians.len(),
         adapter: splat::gpu::describe(&renderer.ctx.info),
-        test_views: test.len(),
-        psnr: test_scores.psnr,
-        psnr_color_corrected: test_scores.psnr_color_corrected,
-        ssim: test_scores.ssim,
-        depth_median_abs_error_m: test_scores.depth_median_abs_error_m,
-        train_views: train_eval.len(),
-        train_psnr: train_scores.psnr,
-        train_ssim: train_scores.ssim,
-        train_depth_median_abs_error_m: train_scores.depth_median_abs_error_m,
+        test: test_scores,
+        train: train_scores,
         curve: outcome.curve,
     };
     let json = serde_json::to_string_pretty(&report)?;
     write_atomic(&args.out.join("report.json"), |tmp| Ok(std::fs::write(tmp, &json)?))?;
-    eprintln!(
-        "{}: {} steps in {:.0} s, {} Gaussians; test PSNR {:.2} dB ({:.2} dB colour-corrected), SSIM {:.3}, depth median error {}",
-        ds.name,
-        outcome.steps_run,
-        outcome.seconds,
-        report.gaussians,
-        report.psnr,
-        report.psnr_color_corrected,
-        report.ssim,
-        report.depth_median_abs_error_m.map_or("n/a".into(), |e| format!("{:.2} cm", e * 100.0))
-    );
-    eprintln!(
-        "training frames ({}): PSNR {:.2} dB, SSIM {:.3}, depth median error {}",
-        report.train_views,
-        report.train_psnr,
-        report.train_ssim,
-        report.train_depth_median_abs_error_m.map_or("n/a".into(), |e| format!("{:.2} cm", e * 100.0))
-    );
+    eprintln!("{}: {} steps in {:.0} s, {} Gaussians", ds.name, outcome.steps_run, outcome.seconds, report.gaussians);
+    eprintln!("test frames, {}", report.test);
+    eprintln!("training frames, {}", report.train);
     Ok(())
 }

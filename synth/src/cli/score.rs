@@ -64,6 +64,13 @@ pub struct ViewScores {
     pub depth_median_abs_error_m: Option<f64>,
 }
 
+impl std::fmt::Display for ViewScores {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let depth = self.depth_median_abs_error_m.map_or("n/a".into(), |e| format!("{:.2} cm", e * 100.0));
+        write!(f, "{} views: PSNR {:.2} dB, colour-corrected {:.2} dB, SSIM {:.3}, depth median error {depth}", self.views, self.psnr, self.psnr_color_corrected, self.ssim)
+    }
+}
+
 /// Depth registered to the colour camera (same intrinsics and size), as in the procedural
 /// scene; 7-Scenes depth lives in its own camera and is not used as a per-pixel target.
 pub fn registered_depth(ds: &Dataset) -> bool {
@@ -156,17 +163,7 @@ pub fn run(args: &Args) -> Result<()> {
     let mut renderer = Renderer::new(GpuContext::new(args.adapter.as_deref())?);
     let scene = renderer.upload(&g)?;
     let scores = evaluate(&mut renderer, &scene, &frames, registered_depth(&ds), None)?;
-    println!(
-        "{} ({:?}, {} views, {} Gaussians): PSNR {:.2} dB, colour-corrected {:.2} dB, SSIM {:.3}, depth median error {}",
-        ds.name,
-        args.split,
-        scores.views,
-        g.len(),
-        scores.psnr,
-        scores.psnr_color_corrected,
-        scores.ssim,
-        scores.depth_median_abs_error_m.map_or("n/a".into(), |e| format!("{:.2} cm", e * 100.0))
-    );
+    println!("{} ({:?}, {} Gaussians), {scores}", ds.name, args.split, g.len());
     if let Some(path) = &args.json {
         let text = serde_json::to_string_pretty(&scores)?;
         write_atomic(path, |tmp| Ok(std::fs::write(tmp, &text)?))?;
