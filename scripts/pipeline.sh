@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The whole GRLoc pipeline into one run folder; rerunning reuses every stage that finished.
 #
-#   scripts/pipeline.sh                          # built-in procedural scene, CPU-sized (< 15 min on 2 cores)
+#   scripts/pipeline.sh                          # built-in procedural scene, CPU-sized (~25 min on 2 cores)
 #   scripts/pipeline.sh --scene chess --data-root data      # a 7-Scenes scene on disk
 #   scripts/pipeline.sh --scene KingsCollege --data-root data   # a Cambridge scene on disk
 #
@@ -32,16 +32,20 @@ run="${run:-runs/$scene}"
 
 if [ "$scene" = procedural ]; then
   : "${SCENE_WIDTH:=160}" "${SCENE_HEIGHT:=120}" "${SCENE_FRAMES:=100}"
-  : "${FIT_INIT_POINTS:=6000}" "${FIT_ITERS:=600}" "${FIT_CAP_MAX:=10000}"
+  # Fit: 1500 steps, 20k Gaussians, the smallest fit measured to reach 27 dB (colour-corrected)
+  # and 2 cm median depth error on the held-out sequence (BENCHMARKS.md, "synth fit"); init
+  # points as synth fit's own (half the budget).
+  : "${FIT_INIT_POINTS:=10000}" "${FIT_ITERS:=1500}" "${FIT_CAP_MAX:=20000}"
   : "${RENDER_VIEWS:=1600}" "${RENDER_WIDTH:=128}" "${RENDER_HEIGHT:=96}"
   : "${TRAIN_EPOCHS:=2}" "${TRAIN_BATCH:=4}" "${TRAIN_MAX_SYNTHETIC:=0}" "${TRAIN_BACKBONE:=nano}"
-  : "${EVAL_STRIDE:=4}"
 else
   : "${FIT_INIT_POINTS:=50000}" "${FIT_ITERS:=3000}" "${FIT_CAP_MAX:=200000}"
   : "${RENDER_VIEWS:=800}" "${RENDER_WIDTH:=256}" "${RENDER_HEIGHT:=192}"
   : "${TRAIN_EPOCHS:=30}" "${TRAIN_BATCH:=4}" "${TRAIN_MAX_SYNTHETIC:=0}" "${TRAIN_BACKBONE:=nano}"
-  : "${EVAL_STRIDE:=1}"
 fi
+# Evaluate and refine on the whole test set (RAP, DSAC*, ACE do): medians of 25 frames moved
+# by tens of centimetres between runs.
+: "${EVAL_STRIDE:=1}"
 
 if ! ls /usr/share/vulkan/icd.d/*.json >/dev/null 2>&1 && command -v apt-get >/dev/null; then
   echo "no Vulkan driver found: installing mesa-vulkan-drivers (lavapipe)"

@@ -77,22 +77,26 @@ fn fitting_recovers_a_known_scene_and_runs_refine_and_checkpoints() {
     let mut renderer = Renderer::new(GpuContext::new(None).expect("a wgpu adapter (lavapipe)"));
     let scene0 = renderer.upload(&init).unwrap();
     let before = renderer.render(&scene0, &held_out.camera, &RenderOptions::default()).unwrap();
-    let (mut checkpoints, mut max_n) = (0, 0);
+    let (mut checkpoints, mut max_n, mut logged_psnr) = (0, 0, Vec::new());
     let outcome = fit(&mut renderer, init.clone(), &views, &fit_cfg, None, |e| {
         match e {
             FitEvent::Checkpoint(c) => {
                 checkpoints += 1;
                 assert_eq!(c.moments.len(), 6);
             }
-            FitEvent::Log { gaussians, loss, .. } => {
-                assert!(loss.is_finite());
+            FitEvent::Log { gaussians, loss, psnr, .. } => {
+                assert!(loss.is_finite() && psnr.is_finite());
                 max_n = max_n.max(gaussians);
+                logged_psnr.push(psnr);
             }
             FitEvent::Step { .. } => {}
         }
         Ok(())
     })
     .unwrap();
+    // The progress log's PSNR (the step's own view) rises with training too.
+    let (first, last) = (logged_psnr[0], *logged_psnr.last().unwrap());
+    assert!(last > first + 3.0, "logged training PSNR {first:.2} -> {last:.2} dB");
     let scene = renderer.upload(&outcome.gaussians).unwrap();
     let after = renderer.render(&scene, &held_out.camera, &RenderOptions::default()).unwrap();
     let (p0, p1) = (psnr(&before.rgb, &held_out.rgb), psnr(&after.rgb, &held_out.rgb));

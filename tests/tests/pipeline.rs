@@ -87,6 +87,11 @@ fn check_outputs(run: &Path) {
         let g = splat::ply::read_ply(&run.join(ply)).unwrap_or_else(|e| panic!("{ply}: {e}"));
         assert!(g.len() > 0 && g.means.iter().flatten().all(|m| m.is_finite()), "{ply}");
     }
+    // The fit's report: held-out scores, its loss curve as JSON and PNG.
+    let report = json(&run.join("fit/report.json"));
+    assert!(report["psnr"].as_f64().is_some_and(|p| p.is_finite()), "fit/report.json: psnr");
+    assert!(!report["curve"].as_array().unwrap().is_empty(), "fit/report.json: curve");
+    png(&run.join("fit/curve.png"));
     // Shards: complete, sizes and sha256 as listed, every sample readable.
     let shards = run.join("shards");
     let m = synth::shard::manifest::read_manifest(&shards).unwrap();

@@ -47,12 +47,14 @@ pub const SSIM_C2: f64 = 0.03 * 0.03;
 /// Weight of `1 - SSIM`; L1 gets `1 - SSIM_LAMBDA` (INRIA `lambda_dssim = 0.2`, gsplat
 /// simple_trainer `ssim_lambda = 0.2` via `torch.lerp(l1, 1 - ssim, 0.2)`; DESIGN.md 0.8/0.2).
 pub const SSIM_LAMBDA: f32 = 0.2;
-/// Weight of the depth L1 term when it is switched on ([`LossConfig::with_depth`]): DN-Splatter
-/// (Turkulainen et al., WACV 2025) trains with an L1 loss on sensor depth weighted
-/// `sensor_depth_lambda = 0.2` (its README's training command,
-/// `--pipeline.model.sensor-depth-lambda 0.2`). gsplat's `depth_lambda = 1e-2` applies to a
-/// sparse disparity loss scaled by the scene size, a different quantity.
-pub const DEPTH_LAMBDA: f32 = 0.2;
+/// Weight of the depth L1 term when it is switched on ([`LossConfig::with_depth`]), chosen by
+/// measurement (BENCHMARKS.md "synth fit", session 5: the pipeline's 160x120 procedural scene,
+/// 1500 steps, 20k Gaussians, held-out sequence): 0.2 (DN-Splatter's `sensor_depth_lambda`)
+/// gave 27.30 dB colour-corrected PSNR / 2.22 cm median depth error, 0.5 gave 27.17 dB /
+/// 1.82 cm, 1.0 gave 26.97 dB / 1.60 cm: 0.5 is the weight that keeps both within the
+/// fit's quality bar. gsplat's `depth_lambda = 1e-2` applies to a sparse disparity loss scaled
+/// by the scene size, a different quantity.
+pub const DEPTH_LAMBDA: f32 = 0.5;
 /// Float planes of the rasterizer's output image and of the gradient: rgb (3), alpha, depth
 /// (as `OUTPUT_PLANES` in `splat::render`).
 pub const IMAGE_PLANES: usize = 5;
@@ -68,7 +70,7 @@ pub const TERMS_LEN: usize = 8;
 pub struct LossConfig {
     /// Weight of `1 - SSIM`; L1 gets `1 - ssim_lambda` (default [`SSIM_LAMBDA`] = 0.2).
     pub ssim_lambda: f32,
-    /// Weight of the depth L1 term; 0 switches it off (default). [`DEPTH_LAMBDA`] (0.2) is the
+    /// Weight of the depth L1 term; 0 switches it off (default). [`DEPTH_LAMBDA`] (0.5) is the
     /// value to use where the dataset has depth.
     pub lambda_depth: f32,
 }

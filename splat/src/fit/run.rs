@@ -61,7 +61,7 @@ pub struct FitConfig {
 /// What the loop reports while it runs.
 pub enum FitEvent<'a> {
     /// The loss of the step's image, read back every `log_every` steps.
-    Log { step: u32, loss: f64, l1: f64, ssim: f64, depth_l1: f64, gaussians: usize },
+    Log { step: u32, loss: f64, l1: f64, ssim: f64, depth_l1: f64, psnr: f64, gaussians: usize },
     /// A checkpoint to persist (every `checkpoint_every` steps).
     Checkpoint(&'a Checkpoint),
     /// One step finished (for progress bars).
@@ -142,6 +142,15 @@ fn view_order(views: usize, iters: u32, seed: u64) -> Vec<usize> {
     order
 }
 
+/// PSNR of the last encoded frame's RGB (clamped to [0, 1], as the reports score it) against
+/// `target_hw3`; reads the frame back (a GPU sync), so only at log steps.
+fn step_psnr(renderer: &Renderer, target_hw3: &[f32]) -> f64 {
+    let frame = renderer.frame_buffers().expect("encoded");
+    let rgb: Vec<f32> = buffers::read_buffer::<f32>(&renderer.ctx, &frame.out_image, target_hw3.len());
+    let rgb: Vec<f32> = rgb.iter().map(|v| v.clamp(0.0, 1.0)).collect();
+    super::loss::psnr(&rgb, target_hw3)
+}
+
 /// Fits `init` (or the model of `resume`) to `views`.
 pub fn fit(
     renderer: &mut Renderer,
@@ -220,7 +229,8 @@ pub fn fit(
             let t = loss.read_terms(&renderer.ctx);
             curve.push((step, t.total));
             let gaussians_now = model.scene.num_gaussians as usize;
-            on_event(FitEvent::Log { step, loss: t.total, l1: t.l1, ssim: t.ssim, depth_l1: t.depth_l1, gaussians: gaussians_now })?;
+            let psnr = step_psnr(renderer, &view.rgb);
+            on_event(FitEvent::Log { step, loss: t.total, l1: t.l1, ssim: t.ssim, depth_l1: t.depth_l1, psnr, gaussians: gaussians_now })?;
         }
         if cfg.mcmc.is_refine_step(step, cfg.iters) {
             gaussians = model.scene.download(&renderer.ctx);

@@ -1,7 +1,8 @@
 //! `synth fit`: fit a 3DGS model of a scene (3DGS-MCMC, `splat::fit::run`) from its training
 //! frames, starting from `synth init`'s Gaussians. Writes into `--out`:
 //! `scene.ply` (atomically, at the end), `report.json` (held-out PSNR/SSIM/depth error, time,
-//! loss curve), `renders/*.png` (render | ground truth for a few test views) and
+//! loss curve), `curve.png` (the loss against the step), `renders/*.png` (render | ground
+//! truth for a few test views) and
 //! `checkpoint/` (model, Adam moments, step; a rerun resumes from it).
 
 use std::path::{Path, PathBuf};
@@ -70,6 +71,8 @@ struct RunKey {
     iters: u32,
     cap_max: usize,
     seed: u64,
+    sh_degree: u32,
+    depth_lambda: f32,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -151,7 +154,14 @@ fn load_checkpoint(out: &Path, key: &RunKey) -> Result<Option<Checkpoint>> {
 
 pub fn run(args: &Args) -> Result<()> {
     let ds = args.dataset.open()?;
-    let key = RunKey { scene: ds.name.clone(), iters: args.iters, cap_max: args.cap_max, seed: args.seed };
+    let key = RunKey {
+        scene: ds.name.clone(),
+        iters: args.iters,
+        cap_max: args.cap_max,
+        seed: args.seed,
+        sh_degree: args.sh_degree,
+        depth_lambda: args.depth_lambda,
+    };
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
 
     let with_depth = registered_depth(&ds) && args.depth_lambda > 0.0;
@@ -187,8 +197,8 @@ pub fn run(args: &Args) -> Result<()> {
     let started = std::time::Instant::now();
     let outcome = fit(&mut renderer, init, &train, &cfg, resume, |event| {
         match event {
-            FitEvent::Log { step, loss, l1, ssim, gaussians, .. } => {
-                let msg = format!("loss {loss:.4} (L1 {l1:.4}, SSIM {ssim:.3}) {gaussians} Gaussians");
+            FitEvent::Log { step, loss, l1, ssim, psnr, gaussians, .. } => {
+                let msg = format!("loss {loss:.4} (L1 {l1:.4}, SSIM {ssim:.3}) PSNR {psnr:.2} dB, {gaussians} Gaussians");
                 if !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
                     // No progress bar without a terminal: log lines instead.
                     eprintln!("step {step}/{}: {msg} ({:.0} s)", args.iters, started.elapsed().as_secs_f64());
@@ -227,10 +237,47 @@ pub fn run(args: &Args) -> Result<()> {
         train: train_scores,
         curve: outcome.curve,
     };
+    let curve: Vec<(f64, f64)> = report.curve.iter().map(|&(step, loss)| (step as f64, loss)).collect();
+    crate::plots::line_chart_png(&args.out.join("curve.png"), &format!("synth fit {}", ds.name), "loss", &[("loss", curve)], true)?;
     let json = serde_json::to_string_pretty(&report)?;
     write_atomic(&args.out.join("report.json"), |tmp| Ok(std::fs::write(tmp, &json)?))?;
     eprintln!("{}: {} steps in {:.0} s, {} Gaussians", ds.name, outcome.steps_run, outcome.seconds, report.gaussians);
     eprintln!("test frames, {}", report.test);
     eprintln!("training frames, {}", report.train);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use splat::random_scene::{default_camera, random_scene, RandomSceneConfig};
+
+    fn key(depth_lambda: f32) -> RunKey {
+        RunKey { scene: "room".into(), iters: 40, cap_max: 64, seed: 7, sh_degree: 1, depth_lambda }
+    }
+
+    /// A checkpoint is resumed by the run that wrote it, and only by it: a changed loss weight
+    /// starts afresh (it would otherwise continue another optimisation).
+    #[test]
+    fn a_checkpoint_resumes_only_the_run_that_wrote_it() {
+        let cfg = RandomSceneConfig { num_gaussians: 16, sh_degree: 1, ..Default::default() };
+        let gaussians = random_scene(&cfg, &default_camera(32, 24));
+        let moments: Vec<_> = ParamGroup::ALL
+            .iter()
+            .map(|g| {
+                let len = gaussians.len() * g.stride(1);
+                ((0..len).map(|i| i as f32).collect(), (0..len).map(|i| 0.5 * i as f32).collect())
+            })
+            .collect();
+        let written = Checkpoint { step: 20, gaussians, moments, curve: vec![(0, 0.5), (10, 0.25)] };
+        let out = std::env::temp_dir().join(format!("synth-fit-resume-{}", std::process::id()));
+        save_checkpoint(&out, &key(0.5), &written).unwrap();
+
+        let read = load_checkpoint(&out, &key(0.5)).unwrap().expect("same run resumes");
+        assert_eq!((read.step, read.curve.clone()), (20, written.curve.clone()));
+        assert_eq!(read.moments, written.moments);
+        assert_eq!(read.gaussians.means, written.gaussians.means);
+        assert!(load_checkpoint(&out, &key(1.0)).unwrap().is_none(), "another depth weight must start afresh");
+        std::fs::remove_dir_all(&out).unwrap();
+    }
 }
