@@ -204,7 +204,7 @@ pub fn line_chart_png(path: &Path, title: &str, y_label: &str, series: &[(&str, 
                 let mut chart = $chart;
                 let mut mesh = chart.configure_mesh();
                 if text {
-                    mesh.x_desc("step").y_desc(y_label);
+                    mesh.x_desc("step").y_desc(y_label).x_label_formatter(&tick_label).y_label_formatter(&tick_label);
                 } else {
                     mesh.x_labels(0).y_labels(0);
                 }
@@ -238,6 +238,24 @@ pub fn line_chart_png(path: &Path, title: &str, y_label: &str, series: &[(&str, 
         root.present().map_err(plot_err)?;
     }
     save(path, buf, (w, h))
+}
+
+/// Significant digits of an axis tick label.
+const TICK_DIGITS: i32 = 3;
+
+/// An axis tick as people write it: `200`, `0.3`, `0.0125`, `1.5e-5` (plotters prints the f64
+/// as it is, `0.30000000000000004`, `200.0`).
+fn tick_label(v: &f64) -> String {
+    if *v == 0.0 || !v.is_finite() {
+        return format!("{v}");
+    }
+    let magnitude = v.abs().log10().floor() as i32;
+    if !(-4..6).contains(&magnitude) {
+        return format!("{:.*e}", (TICK_DIGITS - 1) as usize, v);
+    }
+    let decimals = (TICK_DIGITS - 1 - magnitude).max(0) as usize;
+    let s = format!("{v:.decimals$}");
+    if s.contains('.') { s.trim_end_matches('0').trim_end_matches('.').to_string() } else { s }
 }
 
 /// Size of a bar-chart PNG (two panels side by side).
@@ -293,4 +311,17 @@ pub fn bar_pairs_png(path: &Path, title: &str, rows: &[(String, f64, f64)]) -> R
         root.present().map_err(plot_err)?;
     }
     save(path, buf, (w, h))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::tick_label;
+
+    #[test]
+    fn ticks_read_as_written_by_hand() {
+        let cases = [(0.30000000000000004, "0.3"), (200.0, "200"), (1400.0, "1400"), (0.0125, "0.0125"), (0.1, "0.1"), (0.0, "0"), (-2.5, "-2.5"), (1.5e-5, "1.50e-5"), (2.0e7, "2.00e7")];
+        for (v, want) in cases {
+            assert_eq!(tick_label(&v), want, "{v}");
+        }
+    }
 }
