@@ -179,12 +179,10 @@ pub fn line_chart_png(path: &Path, title: &str, y_label: &str, series: &[(&str, 
         x0 -= 0.5;
         x1 += 0.5;
     }
-    if log_y {
-        if y1 <= y0 {
-            y0 /= 2.0;
-            y1 *= 2.0;
-        }
-    } else {
+    // Within less than MIN_LOG_SPAN plotters' log axis has no ticks at all: plot linearly.
+    // (`keep` still drops the non-positive values a log chart was asked without.)
+    let log_y = log_y && y1 >= MIN_LOG_SPAN * y0;
+    if !log_y {
         let pad = if y1 > y0 { 0.05 * (y1 - y0) } else { 0.5 };
         y0 -= pad;
         y1 += pad;
@@ -240,6 +238,8 @@ pub fn line_chart_png(path: &Path, title: &str, y_label: &str, series: &[(&str, 
     save(path, buf, (w, h))
 }
 
+/// Smallest ratio of the largest to the smallest value that a log-scale chart is drawn for.
+const MIN_LOG_SPAN: f64 = 3.0;
 /// Significant digits of an axis tick label.
 const TICK_DIGITS: i32 = 3;
 
