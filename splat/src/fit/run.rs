@@ -146,8 +146,8 @@ fn view_order(views: usize, iters: u32, seed: u64) -> Vec<usize> {
 /// `target_hw3`; reads the frame back (a GPU sync), so only at log steps.
 fn step_psnr(renderer: &Renderer, target_hw3: &[f32]) -> f64 {
     let frame = renderer.frame_buffers().expect("encoded");
-    let rgb: Vec<f32> = buffers::read_buffer::<f32>(&renderer.ctx, &frame.out_image, target_hw3.len());
-    let rgb: Vec<f32> = rgb.iter().map(|v| v.clamp(0.0, 1.0)).collect();
+    let rgb: Vec<f32> =
+        buffers::read_buffer::<f32>(&renderer.ctx, &frame.out_image, target_hw3.len()).into_iter().map(|v| v.clamp(0.0, 1.0)).collect();
     super::loss::psnr(&rgb, target_hw3)
 }
 

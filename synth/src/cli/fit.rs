@@ -238,7 +238,9 @@ pub fn run(args: &Args) -> Result<()> {
         curve: outcome.curve,
     };
     let curve: Vec<(f64, f64)> = report.curve.iter().map(|&(step, loss)| (step as f64, loss)).collect();
-    crate::plots::line_chart_png(&args.out.join("curve.png"), &format!("synth fit {}", ds.name), "loss", &[("loss", curve)], true)?;
+    if !curve.is_empty() {
+        crate::plots::line_chart_png(&args.out.join("curve.png"), &format!("synth fit {}", ds.name), "loss", &[("loss", curve)], true)?;
+    }
     let json = serde_json::to_string_pretty(&report)?;
     write_atomic(&args.out.join("report.json"), |tmp| Ok(std::fs::write(tmp, &json)?))?;
     eprintln!("{}: {} steps in {:.0} s, {} Gaussians", ds.name, outcome.steps_run, outcome.seconds, report.gaussians);
