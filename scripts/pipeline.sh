@@ -35,7 +35,8 @@ if [ "$scene" = procedural ]; then
   # Fit: 1500 steps, 20k Gaussians, the smallest fit measured to reach 27 dB (colour-corrected)
   # and 2 cm median depth error on the held-out sequence (BENCHMARKS.md, "synth fit"); init
   # points as synth fit's own (half the budget).
-  : "${FIT_INIT_POINTS:=10000}" "${FIT_ITERS:=1500}" "${FIT_CAP_MAX:=20000}"
+  : "${FIT_ITERS:=1500}" "${FIT_CAP_MAX:=20000}"
+  : "${FIT_INIT_POINTS:=$((FIT_CAP_MAX / 2))}"
   : "${RENDER_VIEWS:=1600}" "${RENDER_WIDTH:=128}" "${RENDER_HEIGHT:=96}"
   : "${TRAIN_EPOCHS:=2}" "${TRAIN_BATCH:=4}" "${TRAIN_MAX_SYNTHETIC:=0}" "${TRAIN_BACKBONE:=nano}"
 else

@@ -73,6 +73,10 @@ struct RunKey {
     seed: u64,
     sh_degree: u32,
     depth_lambda: f32,
+    /// `--init`, and how many training views the dataset options selected (a changed stride
+    /// is another run too).
+    init: Option<PathBuf>,
+    train_views: usize,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -161,6 +165,8 @@ pub fn run(args: &Args) -> Result<()> {
         seed: args.seed,
         sh_degree: args.sh_degree,
         depth_lambda: args.depth_lambda,
+        init: args.init.clone(),
+        train_views: ds.frames(Split::Train).len(),
     };
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
 
@@ -255,7 +261,7 @@ mod tests {
     use splat::random_scene::{default_camera, random_scene, RandomSceneConfig};
 
     fn key(depth_lambda: f32) -> RunKey {
-        RunKey { scene: "room".into(), iters: 40, cap_max: 64, seed: 7, sh_degree: 1, depth_lambda }
+        RunKey { scene: "room".into(), iters: 40, cap_max: 64, seed: 7, sh_degree: 1, depth_lambda, init: None, train_views: 10 }
     }
 
     /// A checkpoint is resumed by the run that wrote it, and only by it: a changed loss weight
@@ -280,6 +286,8 @@ mod tests {
         assert_eq!(read.moments, written.moments);
         assert_eq!(read.gaussians.means, written.gaussians.means);
         assert!(load_checkpoint(&out, &key(1.0)).unwrap().is_none(), "another depth weight must start afresh");
+        let strided = RunKey { train_views: 5, ..key(0.5) };
+        assert!(load_checkpoint(&out, &strided).unwrap().is_none(), "other training views must start afresh");
         std::fs::remove_dir_all(&out).unwrap();
     }
 }
