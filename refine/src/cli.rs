@@ -57,6 +57,19 @@ pub struct Args {
     /// Matcher (matcher mode).
     #[arg(long, value_enum, default_value_t = MatcherKind::Lk)]
     pub matcher: MatcherKind,
+    /// Matcher of the first pass (wide baseline; it falls back to --matcher when it finds no
+    /// better pose).
+    #[arg(long, value_enum, default_value_t = MatcherKind::Sift)]
+    pub coarse: MatcherKind,
+    /// Every pass uses --matcher (no wide-baseline first pass).
+    #[arg(long)]
+    pub no_coarse: bool,
+    /// A refined pose further than this from its start is rejected (cm).
+    #[arg(long, default_value_t = RefineConfig::default().max_shift_cm)]
+    pub max_shift_cm: f64,
+    /// A refined pose turned further than this from its start is rejected (degrees).
+    #[arg(long, default_value_t = RefineConfig::default().max_shift_deg)]
+    pub max_shift_deg: f64,
     /// Most render-match-solve passes (matcher mode).
     #[arg(long, default_value_t = RefineConfig::default().passes)]
     pub passes: usize,
@@ -117,8 +130,12 @@ fn strip(query: &image::RgbImage, a: &image::RgbImage, b: &image::RgbImage) -> i
 }
 
 pub fn run(args: &Args) -> Result<()> {
-    // 1. Inputs, all checked before anything is written.
+    // 1. Inputs, all checked before anything is written; the output folder made now, so that a
+    // path that cannot be written fails before the refinement rather than after it.
     let dataset = args.dataset.open()?;
+    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating the output folder {}", dir.display()))?;
+    }
     let mut poses = match (&args.init, &args.perturb_from_gt) {
         (Some(path), _) => read_poses(path)?,
         (None, Some(v)) => {
@@ -175,6 +192,9 @@ pub fn run(args: &Args) -> Result<()> {
         mode: args.mode,
         passes: args.passes,
         matcher: crate::matcher::MatcherConfig { kind: args.matcher, ..Default::default() },
+        coarse: (!args.no_coarse).then_some(args.coarse),
+        max_shift_cm: args.max_shift_cm,
+        max_shift_deg: args.max_shift_deg,
         pnp: crate::pnp::PnpConfig { min_inliers: args.min_inliers, seed: args.seed, ..Default::default() },
         photometric: crate::photometric::PhotometricConfig { steps: args.photometric_steps, ..Default::default() },
         ..Default::default()
@@ -221,6 +241,7 @@ pub fn run(args: &Args) -> Result<()> {
     write_poses(&args.out, &refined)?;
     let (before, after) = (poses.errors(), refined.errors());
     let label = match args.mode {
+        Mode::Matcher if !args.no_coarse && args.coarse != args.matcher => format!("refined (matcher, {:?} then {:?})", args.coarse, args.matcher).to_lowercase(),
         Mode::Matcher => format!("refined (matcher, {:?})", args.matcher).to_lowercase(),
         Mode::Photometric => "refined (photometric)".to_string(),
     };

@@ -1,12 +1,14 @@
 //! GRLoc_ref: refines camera poses (e.g. `trainer eval`'s) against a fitted 3DGS model.
 //!
 //! Two modes ([`Mode`]):
-//! - [`Mode::Matcher`] (default), as RAP_ref with a matcher that runs here: render RGB and
-//!   depth at the current estimate ([`splat::render`]); match render to query
-//!   ([`matcher`]: Shi-Tomasi corners + pyramidal Lucas-Kanade, forward-backward checked); lift
-//!   the render's matched pixels to 3D with the rendered expected depth; PnP-RANSAC then a
+//! - [`Mode::Matcher`] (default), as RAP_ref with matchers that run here: render RGB and
+//!   depth at the current estimate ([`splat::render`]); match render to query ([`matcher`]);
+//!   lift the render's matched pixels to 3D with the rendered expected depth; PnP-RANSAC then a
 //!   least-squares polish on the inliers ([`pnp`]); repeat for a few passes while the pose still
-//!   moves. The true pose is a fixed point of this loop whatever the rendered depth's error (a
+//!   moves. The first pass matches SIFT features against a render of a wider field (wide
+//!   baseline: a start a metre and 20 degrees off can still match, where RAP uses MASt3R);
+//!   the later passes track Shi-Tomasi corners by pyramidal Lucas-Kanade, forward-backward
+//!   checked (sub-pixel, but only within a few tens of centimetres and ~10 degrees). The true pose is a fixed point of this loop whatever the rendered depth's error (a
 //!   render at the true pose matches the query with zero flow), so passes shrink the error.
 //! - [`Mode::Photometric`]: Adam steps on a twist of the pose that lower a gain-compensated L2
 //!   render-vs-query difference, through the splat backward pass ([`photometric`]).
@@ -35,7 +37,7 @@ use splat::render::{GpuScene, RenderOptions, Renderer};
 use synth::poses::pose_error;
 
 use crate::image::Gray;
-use crate::matcher::{match_images, MatcherConfig};
+use crate::matcher::{match_images, MatcherConfig, MatcherKind};
 use crate::photometric::{Photometric, PhotometricConfig};
 use crate::pnp::PnpConfig;
 
@@ -58,6 +60,20 @@ pub struct RefineConfig {
     /// error stops falling after the third.
     pub passes: usize,
     pub matcher: MatcherConfig,
+    /// Matcher of the first pass when the start may be far off (default SIFT: wide baseline,
+    /// so a start a metre away still matches); later passes use `matcher.kind`, and the first
+    /// pass falls back to it when this one finds no better pose. `None`: `matcher.kind` only.
+    pub coarse: Option<MatcherKind>,
+    /// The coarse pass renders a field this many times wider and taller than the query's (same
+    /// focal length, image grown about the principal point), so a start that looks the wrong
+    /// way by more than half the field of view still shares part of its render with the query
+    /// (default 2: on the procedural scene it refined 19 of 60 network poses, a field of 1 15,
+    /// a field of 3 also 19 at twice the time; BENCHMARKS.md, "refine", session 6).
+    pub coarse_field: f64,
+    /// Fewest PnP inliers the coarse pass needs (fewer than `pnp.min_inliers`: its pose is only
+    /// a start for the fine passes, and the render comparison still has to accept it). Default
+    /// 8: from the procedural scene's network poses, 12 for every pass refined 14 of 100.
+    pub coarse_min_inliers: usize,
     pub pnp: PnpConfig,
     pub photometric: PhotometricConfig,
     /// Rendered alpha above which a render pixel may be lifted to 3D (default 0.95: the expected
@@ -66,8 +82,10 @@ pub struct RefineConfig {
     /// Largest relative depth change to a 8-neighbour for a pixel to be lifted (default 0.02):
     /// at depth edges the expected depth blends foreground and background.
     pub max_depth_jump: f32,
-    /// A refined pose further than this from the initial one is rejected (default 50 cm, 20°: far
-    /// beyond a network's error on 7-Scenes, 2.75 cm / 0.75° median in the paper).
+    /// A refined pose further than this from the initial one is rejected (default 150 cm, 45°:
+    /// the SIFT pass brings back starts 1.2 m / 21° off on the procedural scene, and the render
+    /// comparison, not this bound, is what rejects wrong solutions: no accepted pose was worse
+    /// than its start over its 100 test frames; BENCHMARKS.md, "refine", session 6).
     pub max_shift_cm: f64,
     pub max_shift_deg: f64,
     /// Passes stop when a pass moves the pose by less than this (default 0.01 cm, 0.005°).
@@ -82,12 +100,15 @@ impl Default for RefineConfig {
             mode: Mode::Matcher,
             passes: 4,
             matcher: MatcherConfig::default(),
+            coarse: Some(MatcherKind::Sift),
+            coarse_field: 2.0,
+            coarse_min_inliers: 8,
             pnp: PnpConfig::default(),
             photometric: PhotometricConfig::default(),
             min_alpha: 0.95,
             max_depth_jump: 0.02,
-            max_shift_cm: 50.0,
-            max_shift_deg: 20.0,
+            max_shift_cm: 150.0,
+            max_shift_deg: 45.0,
             converge_cm: 0.01,
             converge_deg: 0.005,
             render: RenderOptions::default(),
@@ -104,6 +125,8 @@ pub struct PassReport {
     /// How far this pass moved the pose.
     pub step_cm: f64,
     pub step_deg: f64,
+    /// The matcher that made this pass's correspondences.
+    pub matcher: MatcherKind,
 }
 
 /// The result for one query.
@@ -162,6 +185,28 @@ pub fn lift(cam: &Camera, px: DVec2, depth: f64) -> DVec3 {
     cam.c2w.transform_point3(p_cam)
 }
 
+/// `cam` with its image grown `field` times in each direction about the principal point, focal
+/// length kept: the same pose seeing a wider field.
+pub fn widened(cam: &Camera, field: f64) -> Camera {
+    let (w, h) = ((cam.width as f64 * field).round(), (cam.height as f64 * field).round());
+    Camera { width: w as u32, height: h as u32, cx: cam.cx + (w - cam.width as f64) / 2.0, cy: cam.cy + (h - cam.height as f64) / 2.0, ..*cam }
+}
+
+/// A pose estimate with its render and how well that render lines up with the query.
+struct Aligned {
+    cam: Camera,
+    render: RenderOutput,
+    score: f64,
+}
+
+impl Aligned {
+    fn at(refiner: &mut Refiner, cam: Camera, query: &Gray) -> Result<Self> {
+        let render = refiner.render(&cam)?;
+        let score = refiner.alignment(&render, query);
+        Ok(Aligned { cam, render, score })
+    }
+}
+
 /// The pose refiner: a renderer with the scene uploaded, and the settings.
 pub struct Refiner {
     pub renderer: Renderer,
@@ -185,7 +230,7 @@ impl Refiner {
     /// Renders at `cam` and matches the render to `query` (grey, the camera's size).
     pub fn correspondences(&mut self, query: &Gray, cam: &Camera) -> Result<Correspondences> {
         let out = self.render(cam)?;
-        Ok(self.correspondences_in(&out, query, cam))
+        Ok(self.correspondences_in(&out, query, cam, self.cfg.matcher.kind))
     }
 
     /// How well the render `out` lines up with `query`: ZNCC of their grey values where the
@@ -196,11 +241,12 @@ impl Refiner {
         render.zncc(query, &mask)
     }
 
-    /// Matches the render `out` (made at `cam`) to `query` and lifts the render side to 3D.
-    pub fn correspondences_in(&self, out: &RenderOutput, query: &Gray, cam: &Camera) -> Correspondences {
-        let mask = liftable_mask(&out, self.cfg.min_alpha, self.cfg.max_depth_jump);
+    /// Matches the render `out` (made at `cam`) to `query` with `kind` and lifts the render side
+    /// to 3D.
+    pub fn correspondences_in(&self, out: &RenderOutput, query: &Gray, cam: &Camera, kind: MatcherKind) -> Correspondences {
+        let mask = liftable_mask(out, self.cfg.min_alpha, self.cfg.max_depth_jump);
         let render = Gray::from_rgb_f32(out.width as usize, out.height as usize, &out.rgb);
-        let matches = match_images(&render, query, Some(&mask), &self.cfg.matcher);
+        let matches = match_images(&render, query, Some(&mask), &MatcherConfig { kind, ..self.cfg.matcher.clone() });
         let mut c = Correspondences::default();
         for m in matches {
             let (u, v) = ((m.render[0] - 0.5).round() as usize, (m.render[1] - 0.5).round() as usize);
@@ -244,48 +290,79 @@ impl Refiner {
     /// Render-match-solve passes. A pass's pose is taken only if its render lines up with the
     /// query better than the current one ([`Refiner::alignment`]): on an under-fitted model a
     /// PnP solution with enough inliers can still be worse (seen on the procedural scene: 5 cm
-    /// -> 10.9 cm from a 22 dB model), and the render comparison catches most of those.
+    /// -> 10.9 cm from a 22 dB model), and the render comparison catches most of those. The
+    /// first pass tries [`RefineConfig::coarse`] before `matcher.kind`.
     fn refine_matcher(&mut self, query: &::image::RgbImage, init: &Camera) -> Result<Outcome> {
         let gray = Gray::from_rgb8(query);
-        let mut cam = *init;
-        let mut render = self.render(&cam)?;
-        let mut score = self.alignment(&render, &gray);
+        let mut current = Aligned::at(self, *init, &gray)?;
         let mut passes = vec![];
         let mut note = None;
-        let kept = |passes: &Vec<PassReport>, pass: usize| {
-            if passes.is_empty() { "kept the initial pose".to_string() } else { format!("kept pass {pass}'s pose") }
-        };
         for pass in 0..self.cfg.passes.max(1) {
-            let c = self.correspondences_in(&render, &gray, &cam);
-            let pnp_cfg = PnpConfig { seed: self.cfg.pnp.seed.wrapping_add(pass as u64), ..self.cfg.pnp.clone() };
-            let sol = match pnp::solve(&c.world, &c.query, &cam, &pnp_cfg) {
-                Ok(sol) => sol,
-                Err(e) => {
-                    note = Some(if passes.is_empty() { format!("kept the initial pose: {e}") } else { format!("pass {} failed ({e}); {}", pass + 1, kept(&passes, pass)) });
-                    break;
-                }
+            let fine = self.cfg.matcher.kind;
+            // The coarse matcher first on the first pass, as a fallback on later ones (a rough
+            // coarse pose can still be outside the fine matcher's reach).
+            let kinds: Vec<MatcherKind> = match self.cfg.coarse {
+                Some(coarse) if coarse != fine && pass == 0 => vec![coarse, fine],
+                Some(coarse) if coarse != fine => vec![fine, coarse],
+                _ => vec![fine],
             };
-            let candidate = Camera { c2w: sol.c2w, ..cam };
-            let candidate_render = self.render(&candidate)?;
-            let candidate_score = self.alignment(&candidate_render, &gray);
-            // NaN (no opaque pixel) never passes this test.
-            if !(candidate_score > score || score.is_nan() && candidate_score.is_finite()) {
-                note = Some(format!(
-                    "{}: pass {}'s pose ({} inliers) lines up worse with the query (render ZNCC {candidate_score:.3} vs {score:.3})",
-                    kept(&passes, pass),
-                    pass + 1,
-                    sol.inliers.len()
-                ));
-                break;
+            let mut failures = vec![];
+            let mut taken = None;
+            for kind in kinds {
+                let coarse = Some(kind) == self.cfg.coarse && kind != fine;
+                match self.try_pass(&current, &gray, kind, coarse, pass)? {
+                    Ok(step) => {
+                        taken = Some(step);
+                        break;
+                    }
+                    Err(why) => failures.push(format!("{kind:?}: {why}").to_lowercase()),
+                }
             }
-            let (step_cm, step_deg) = pose_error(&sol.c2w, &cam.c2w);
-            passes.push(PassReport { matches: c.world.len(), inliers: sol.inliers.len(), rmse_px: sol.rmse_px, step_cm, step_deg });
-            (cam, render, score) = (candidate, candidate_render, candidate_score);
-            if step_cm < self.cfg.converge_cm && step_deg < self.cfg.converge_deg {
+            let Some((next, report)) = taken else {
+                let kept = if passes.is_empty() { "kept the initial pose".to_string() } else { format!("kept pass {pass}'s pose") };
+                note = Some(format!("{kept}: pass {} found no better pose ({})", pass + 1, failures.join("; ")));
+                break;
+            };
+            let converged = report.step_cm < self.cfg.converge_cm && report.step_deg < self.cfg.converge_deg;
+            passes.push(report);
+            current = next;
+            if converged {
                 break;
             }
         }
-        Ok(Outcome { c2w: cam.c2w, kept_initial: passes.is_empty(), note, passes, losses: vec![], seconds: 0.0 })
+        Ok(Outcome { c2w: current.cam.c2w, kept_initial: passes.is_empty(), note, passes, losses: vec![], seconds: 0.0 })
+    }
+
+    /// One render-match-solve pass from `current` with `kind` (`coarse`: against a render of a
+    /// wider field, [`widened`], with the coarse inlier floor): the new pose and its report, or
+    /// why it was not taken (PnP failed, or its render lines up worse with the query).
+    fn try_pass(&mut self, current: &Aligned, gray: &Gray, kind: MatcherKind, coarse: bool, pass: usize) -> Result<std::result::Result<(Aligned, PassReport), String>> {
+        let c = if coarse && self.cfg.coarse_field > 1.0 {
+            let wide = widened(&current.cam, self.cfg.coarse_field);
+            let render = self.render(&wide)?;
+            self.correspondences_in(&render, gray, &wide, kind)
+        } else {
+            self.correspondences_in(&current.render, gray, &current.cam, kind)
+        };
+        let min_inliers = if coarse { self.cfg.coarse_min_inliers } else { self.cfg.pnp.min_inliers };
+        let pnp_cfg = PnpConfig { seed: self.cfg.pnp.seed.wrapping_add(pass as u64), min_inliers, ..self.cfg.pnp.clone() };
+        let sol = match pnp::solve(&c.world, &c.query, &current.cam, &pnp_cfg) {
+            Ok(sol) => sol,
+            Err(e) => return Ok(Err(e.to_string())),
+        };
+        let candidate = Aligned::at(self, Camera { c2w: sol.c2w, ..current.cam }, gray)?;
+        // NaN (no opaque pixel) never passes this test.
+        if !(candidate.score > current.score || current.score.is_nan() && candidate.score.is_finite()) {
+            return Ok(Err(format!(
+                "its pose ({} inliers) lines up worse with the query (render ZNCC {:.3} vs {:.3})",
+                sol.inliers.len(),
+                candidate.score,
+                current.score
+            )));
+        }
+        let (step_cm, step_deg) = pose_error(&sol.c2w, &current.cam.c2w);
+        let report = PassReport { matches: c.world.len(), inliers: sol.inliers.len(), rmse_px: sol.rmse_px, step_cm, step_deg, matcher: kind };
+        Ok(Ok((candidate, report)))
     }
 
     fn refine_photometric(&mut self, query: &::image::RgbImage, init: &Camera) -> Result<Outcome> {

@@ -10,8 +10,15 @@
 //!   pose is already close), mutual nearest neighbours in Hamming distance with Lowe's ratio
 //!   test and a search radius. Integer-pixel positions.
 //!
-//! Both run on local-contrast-normalised grey images (see [`crate::image::Gray::normalized`]),
-//! which absorbs the exposure and white-balance differences between render and photograph.
+//! - [`MatcherKind::Sift`]: SIFT keypoints and descriptors on both images (Lowe 2004;
+//!   `kornia-imgproc`'s implementation of OpenCV's `cv::SIFT`, 2x upsampled first octave),
+//!   mutual nearest neighbours with Lowe's ratio test, no search radius: scale- and
+//!   rotation-invariant, so it matches a render made far from the query's pose (the wide
+//!   baseline that RAP's MASt3R covers), at lower precision than LK.
+//!
+//! LK and BRIEF run on local-contrast-normalised grey images (see
+//! [`crate::image::Gray::normalized`]), which absorbs the exposure and white-balance differences
+//! between render and photograph; SIFT's descriptors are normalised themselves.
 //! Positions are in the continuous pixel coordinates that K maps to (pixel centre `u + 0.5`).
 
 use rand::{Rng, SeedableRng};
@@ -27,6 +34,8 @@ pub enum MatcherKind {
     Lk,
     /// Shi-Tomasi + BRIEF, mutual Hamming nearest neighbours.
     Brief,
+    /// SIFT on both images, mutual nearest neighbours with Lowe's ratio test (wide baseline).
+    Sift,
 }
 
 /// Matcher settings.
@@ -54,6 +63,13 @@ pub struct MatcherConfig {
     /// BRIEF: Lowe ratio and the largest displacement searched (pixels).
     pub brief_ratio: f32,
     pub brief_radius_px: f32,
+    /// SIFT: Lowe's ratio on descriptor distances (Lowe 2004 uses 0.8). Default 0.9: the
+    /// matches are mutual nearest neighbours and RANSAC follows; from the procedural scene's
+    /// network poses 0.8 refined 12 of 100, 0.9 20 (BENCHMARKS.md, "refine", session 6).
+    pub sift_ratio: f32,
+    /// SIFT contrast threshold. Default 0.01: OpenCV's 0.04 keeps ~30 keypoints on a 160x120
+    /// render, 0.01 ~100 (0.005 refined one frame more of 60, at twice the keypoints).
+    pub sift_contrast: f64,
 }
 
 impl Default for MatcherConfig {
@@ -71,6 +87,8 @@ impl Default for MatcherConfig {
             normalize_radius: 6,
             brief_ratio: 0.85,
             brief_radius_px: 60.0,
+            sift_ratio: 0.9,
+            sift_contrast: 0.01,
         }
     }
 }
@@ -304,6 +322,47 @@ pub fn match_brief(render: &Gray, query: &Gray, points: &[[f32; 2]], cfg: &Match
         .collect()
 }
 
+/// SIFT features of a `[0, 1]` grey image (kornia's SIFT takes OpenCV's 0..255 range).
+fn sift_features(img: &Gray, contrast: f64) -> kornia_imgproc::features::SiftFeatures {
+    use kornia_imgproc::features::{sift_detect_and_compute, FirstOctave, SiftConfig, SiftWorkspace};
+    let scaled: Vec<f32> = img.data.iter().map(|v| v * 255.0).collect();
+    // Every octave down to the smallest image SIFT can take (usize::MAX: no cap).
+    sift_detect_and_compute(&mut SiftWorkspace::new(), &scaled, img.width, img.height, &SiftConfig { contrast_threshold: contrast, ..SiftConfig::default() }, FirstOctave::Double, usize::MAX, false)
+        .unwrap_or_default()
+}
+
+/// SIFT matches from `render` (keypoints where `mask` allows) to `query`: mutual nearest
+/// neighbours that pass the ratio test. Keypoint `(x, y)` is OpenCV's, pixel centre at integer
+/// coordinates, so `+0.5` gives K coordinates.
+pub fn match_sift(render: &Gray, query: &Gray, mask: Option<&[bool]>, cfg: &MatcherConfig) -> Vec<Match> {
+    use kornia_imgproc::features::{sift_match_descriptors, DESCR_LEN};
+    let mut fr = sift_features(render, cfg.sift_contrast);
+    if let Some(mask) = mask {
+        let keep: Vec<bool> = fr
+            .keypoints
+            .iter()
+            .map(|k| {
+                let (u, v) = (k.x.round() as isize, k.y.round() as isize);
+                u >= 0 && v >= 0 && (u as usize) < render.width && (v as usize) < render.height && mask[v as usize * render.width + u as usize]
+            })
+            .collect();
+        let descriptors = fr.descriptors.chunks_exact(DESCR_LEN).zip(&keep).filter(|(_, k)| **k).flat_map(|(d, _)| d.iter().copied()).collect();
+        fr.keypoints = fr.keypoints.iter().zip(&keep).filter(|(_, k)| **k).map(|(p, _)| *p).collect();
+        fr.descriptors = descriptors;
+    }
+    let fq = sift_features(query, cfg.sift_contrast);
+    if fr.is_empty() || fq.is_empty() {
+        return vec![];
+    }
+    sift_match_descriptors(&fr.descriptors, fr.len(), &fq.descriptors, fq.len(), cfg.sift_ratio, true)
+        .into_iter()
+        .map(|[i, j]| {
+            let (a, b) = (fr.keypoints[i as usize], fq.keypoints[j as usize]);
+            Match { render: [a.x + 0.5, a.y + 0.5], query: [b.x + 0.5, b.y + 0.5] }
+        })
+        .collect()
+}
+
 /// Corners of `render` (where `mask` allows) matched into `query` with `cfg.kind`.
 pub fn match_images(render: &Gray, query: &Gray, mask: Option<&[bool]>, cfg: &MatcherConfig) -> Vec<Match> {
     match cfg.kind {
@@ -315,5 +374,6 @@ pub fn match_images(render: &Gray, query: &Gray, mask: Option<&[bool]>, cfg: &Ma
             let points = corners(render, mask, cfg, 16);
             match_brief(render, query, &points, cfg)
         }
+        MatcherKind::Sift => match_sift(render, query, mask, cfg),
     }
 }

@@ -70,6 +70,35 @@ fn brief_matches_a_known_integer_shift() {
 }
 
 #[test]
+fn sift_matches_across_a_known_rotation_and_scale() {
+    let f = texture(4);
+    // The render: 200x160 (a wider field, as the coarse pass renders); the query: 160x120 seeing
+    // the texture turned by 20 degrees and magnified 1.3x about (80, 60), then shifted.
+    let (angle, scale, shift) = (20f64.to_radians(), 1.3, DVec2::new(7.0, -5.0));
+    let centre = DVec2::new(80.0, 60.0);
+    let to_query = |p: DVec2| centre + scale * DVec2::from_angle(angle).rotate(p - centre) + shift;
+    let render = image_of(&f, 200, 160, 0.0, 0.0, 1.0, 0.0);
+    let mut query = Gray::new(160, 120);
+    for v in 0..120 {
+        for u in 0..160 {
+            // Query pixel centre q sees the texture at to_query^-1(q); 20% darker.
+            let q = DVec2::new(u as f64 + 0.5, v as f64 + 0.5);
+            let p = centre + DVec2::from_angle(-angle).rotate(q - shift - centre) / scale;
+            query.data[v * 160 + u] = 0.8 * f(p.x, p.y);
+        }
+    }
+    let cfg = MatcherConfig { kind: MatcherKind::Sift, ..Default::default() };
+    let m = match_images(&render, &query, None, &cfg);
+    assert!(m.len() >= 30, "{} SIFT matches", m.len());
+    let good = m.iter().filter(|m| (to_query(DVec2::new(m.render[0] as f64, m.render[1] as f64)) - DVec2::new(m.query[0] as f64, m.query[1] as f64)).length() < 1.5).count();
+    assert!(good * 10 >= m.len() * 8, "{good} of {} SIFT matches within 1.5 px", m.len());
+    // The mask drops render keypoints: only the left half may be matched.
+    let mask: Vec<bool> = (0..200 * 160).map(|i| (i % 200) < 100).collect();
+    let left = match_images(&render, &query, Some(&mask), &cfg);
+    assert!(!left.is_empty() && left.len() < m.len() && left.iter().all(|m| m.render[0] < 101.0), "{} of {}", left.len(), m.len());
+}
+
+#[test]
 fn corners_respect_the_mask_and_the_grid() {
     let f = texture(3);
     let img = image_of(&f, 96, 64, 0.0, 0.0, 1.0, 0.0);

@@ -49,6 +49,34 @@ fn matcher_mode_returns_gt_rendered_queries_to_2mm_and_a_tenth_of_a_degree() {
     }
 }
 
+/// Far starts (80 cm / 20 deg, beyond LK's reach on this scene): the SIFT first pass on the
+/// wide-field render brings them into the fine passes' basin, where LK alone keeps them.
+#[test]
+fn a_coarse_sift_pass_brings_far_starts_back() {
+    let mut r = refiner();
+    r.cfg = RefineConfig::default();
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(21);
+    let mut lk_only_kept = 0;
+    for (i, gt) in gt_cameras().into_iter().enumerate() {
+        let query = r.render(&gt).unwrap().rgb8();
+        let init = Camera { c2w: perturb_pose(&gt.c2w, 80.0, 20.0, &mut rng), ..gt };
+        r.cfg = RefineConfig { max_shift_cm: 150.0, max_shift_deg: 45.0, ..Default::default() };
+        let out = r.refine(&query, &init).unwrap();
+        let (t, deg) = pose_error(&out.c2w, &gt.c2w);
+        eprintln!("far query {i}: {t:.4} cm {deg:.4} deg after {:?} ({:.2} s)", out.passes, out.seconds);
+        assert_eq!(out.passes.first().map(|p| p.matcher), Some(refine::matcher::MatcherKind::Sift), "{:?}", out.note);
+        assert!(t < 0.2 && deg < 0.1, "far query {i}: {t} cm {deg} deg ({:?})", out.note);
+        r.cfg.coarse = None;
+        let lk = r.refine(&query, &init).unwrap();
+        let (t, deg) = pose_error(&lk.c2w, &gt.c2w);
+        eprintln!("  LK only: {t:.3} cm {deg:.3} deg ({:?})", lk.note);
+        lk_only_kept += usize::from(t > 1.0);
+    }
+    // The contrast this pass exists for: LK alone cannot match that far (0 to 5 tracks).
+    assert!(lk_only_kept >= 2, "LK alone refined {} of 3 far starts: the test no longer starts beyond its reach", 3 - lk_only_kept);
+    r.cfg = RefineConfig::default();
+}
+
 #[test]
 fn fallback_keeps_the_initial_pose_and_says_why() {
     let mut r = refiner();
@@ -64,6 +92,7 @@ fn fallback_keeps_the_initial_pose_and_says_why() {
     assert!(note.starts_with("kept the initial pose"), "{note}");
     // Too few inliers demanded: the same path, the reason names the count.
     r.cfg.pnp.min_inliers = 100_000;
+    r.cfg.coarse_min_inliers = 100_000;
     let query = r.render(&gt).unwrap().rgb8();
     let out = r.refine(&query, &init).unwrap();
     assert!(out.kept_initial && out.c2w == init.c2w);

@@ -10,7 +10,7 @@ use std::path::Path;
 
 use anyhow::{bail, Context, Result};
 use burn::tensor::{Device, Tensor, TensorData};
-use glam::{DMat3, DMat4, DVec3};
+use glam::{DMat3, DVec3};
 use serde::{Deserialize, Serialize};
 use splat::camera::Camera;
 use synth::shard::{self, Domain, Sample};
@@ -67,8 +67,8 @@ pub struct Item {
     /// `[n*n]` world rays and normalised world points (ground truth).
     pub rays: Vec<DVec3>,
     pub points: Vec<DVec3>,
-    /// Ground-truth camera-to-world pose (metres).
-    pub c2w: DMat4,
+    /// Ground-truth camera (pose in metres, intrinsics at the image's size).
+    pub camera: Camera,
 }
 
 /// A set of items at one image size and grid.
@@ -96,7 +96,7 @@ pub fn item_from_frame(name: &str, domain: Domain, rgb: &image::RgbImage, camera
     let d_cam = synth::maps::patch_rays_cam(camera, grid as u32);
     let rays = synth::maps::world_rays(&camera.c2w, &d_cam);
     let points = synth::maps::world_points(&camera.c2w, &d_cam).into_iter().map(|p| norm.to_norm(p)).collect();
-    Item { name: name.to_string(), domain, width: rgb.width() as usize, height: rgb.height() as usize, image_chw: normalise_image(rgb), d_cam, rays, points, c2w: camera.c2w }
+    Item { name: name.to_string(), domain, width: rgb.width() as usize, height: rgb.height() as usize, image_chw: normalise_image(rgb), d_cam, rays, points, camera: *camera }
 }
 
 fn camera_of(sample: &Sample) -> Camera {
@@ -117,7 +117,7 @@ fn item_from_sample(sample: &Sample, norm: &SceneNorm) -> Item {
         d_cam: synth::maps::patch_rays_cam(&camera, sample.meta.grid),
         rays: sample.rays.iter().map(to_d).collect(),
         points: sample.points.iter().map(|p| norm.to_norm(to_d(p))).collect(),
-        c2w: camera.c2w,
+        camera,
     }
 }
 
@@ -155,8 +155,8 @@ pub fn batch(items: &[&Item], norm: &SceneNorm, device: &Device) -> (Tensor<4>, 
     let n = items[0].d_cam.len();
     let pixels: Vec<f32> = items.iter().flat_map(|it| it.image_chw.iter().copied()).collect();
     let images = Tensor::from_data(TensorData::new(pixels, [b, 3, height, width]), device);
-    let rotations: Vec<DMat3> = items.iter().map(|it| DMat3::from_mat4(it.c2w)).collect();
-    let centres: Vec<f32> = items.iter().flat_map(|it| norm.to_norm(it.c2w.w_axis.truncate()).to_array().map(|v| v as f32)).collect();
+    let rotations: Vec<DMat3> = items.iter().map(|it| DMat3::from_mat4(it.camera.c2w)).collect();
+    let centres: Vec<f32> = items.iter().flat_map(|it| norm.to_norm(it.camera.c2w.w_axis.truncate()).to_array().map(|v| v as f32)).collect();
     let targets = Targets {
         rays_bn3: vecs_to_tensor(items.iter().flat_map(|it| it.rays.iter().copied()), b, n, device),
         points_bn3: vecs_to_tensor(items.iter().flat_map(|it| it.points.iter().copied()), b, n, device),

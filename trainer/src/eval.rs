@@ -128,7 +128,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let mut file = PosesFile { convention: synth::poses::CONVENTION.to_string(), poses: Vec::with_capacity(items.len()) };
     for (item, c2w) in items.iter().zip(&poses) {
         let mut e = PoseEntry::new(item.name.clone(), *c2w);
-        e.gt_c2w = Some(item.c2w);
+        e.gt_c2w = Some(item.camera.c2w);
         file.poses.push(e);
     }
     file.fill_errors();

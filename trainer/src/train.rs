@@ -24,7 +24,7 @@ use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 use synth::shard::Domain;
 
-use crate::augment::{self, ColourJitter};
+use crate::augment::{self, ColourJitter, RotationJitter};
 use crate::backend::BackendKind;
 use crate::data::{self, Item, SceneNorm, Set};
 use crate::eval;
@@ -43,6 +43,12 @@ pub const DEFAULT_WARMUP_FRACTION: f64 = 0.3;
 /// Colour jitter strength (brightness, contrast, saturation) of training images: torchvision
 /// `ColorJitter(0.4, 0.4, 0.4)`, the usual setting of pose regressors' appearance augmentation.
 pub const DEFAULT_JITTER: f32 = 0.4;
+/// Rotation augmentation range per axis (degrees); off by default. Measured on the procedural
+/// pipeline (BENCHMARKS.md, "trainer: augmentation"): +-10 deg (RAP's 7-Scenes rotation noise)
+/// on half the items gave 98.4 cm / 22.1 deg against 100.9 cm / 17.9 deg without.
+pub const DEFAULT_ROT_AUG_DEG: f64 = 0.0;
+/// Share of training items turned by the rotation augmentation (the rest stay as recorded).
+pub const DEFAULT_ROT_AUG_PROB: f64 = 0.5;
 /// `w_domain` of the total loss.
 pub const DEFAULT_DOMAIN_WEIGHT: f32 = 0.1;
 /// The cosine schedule ends at this fraction of the initial learning rate.
@@ -90,6 +96,13 @@ pub struct FitArgs {
     #[arg(long, default_value_t = DEFAULT_JITTER)]
     #[serde(default)]
     pub jitter: f32,
+    /// Rotation augmentation: turn training items in place by up to this many degrees per axis
+    /// (image warped by the rotation homography, targets recomputed exactly); 0 turns it off.
+    #[arg(long, default_value_t = DEFAULT_ROT_AUG_DEG)]
+    pub rot_aug: f64,
+    /// Share of training items the rotation augmentation turns.
+    #[arg(long, default_value_t = DEFAULT_ROT_AUG_PROB)]
+    pub rot_aug_prob: f64,
     /// Use at most this many synthetic samples (0: all).
     #[arg(long, default_value_t = 0)]
     pub max_synthetic: usize,
@@ -167,6 +180,8 @@ impl State {
 
 pub fn run(args: &FitArgs) -> Result<()> {
     anyhow::ensure!(args.jitter.is_finite() && args.jitter >= 0.0, "--jitter {} must be a finite strength >= 0", args.jitter);
+    anyhow::ensure!(args.rot_aug.is_finite() && (0.0..90.0).contains(&args.rot_aug), "--rot-aug {} must be an angle in [0, 90) degrees", args.rot_aug);
+    anyhow::ensure!((0.0..=1.0).contains(&args.rot_aug_prob), "--rot-aug-prob {} must be a probability in [0, 1]", args.rot_aug_prob);
     let devices = args.backend.train_devices(&args.devices).map_err(anyhow::Error::msg)?;
     let device = devices[0].clone();
     let (real, synthetic, norm) = load_sets(args)?;
@@ -209,7 +224,7 @@ pub fn run(args: &FitArgs) -> Result<()> {
 /// The settings a checkpoint must share with this run to be resumed.
 fn run_key(args: &FitArgs) -> String {
     format!(
-        "{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}",
+        "{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}",
         args.shards.display(),
         args.variant.as_str(),
         args.backbone,
@@ -221,7 +236,9 @@ fn run_key(args: &FitArgs) -> String {
         args.no_da,
         args.max_synthetic,
         args.seed,
-        args.jitter
+        args.jitter,
+        args.rot_aug,
+        args.rot_aug_prob
     )
 }
 
@@ -316,6 +333,18 @@ pub fn batch_terms(pred: &Prediction, tg: &Targets, grid: usize, p: u32, sw: Los
     terms
 }
 
+/// A fresh augmented copy of `item`: turned in place (sometimes), then colour-jittered.
+fn augment_item(item: &Item, jitter: &ColourJitter, turn: &RotationJitter, norm: &SceneNorm, rng: &mut impl rand::Rng) -> Item {
+    let mut out = match turn.sample(rng) {
+        Some(delta_33) => augment::rotated(item, delta_33, norm),
+        None => item.clone(),
+    };
+    if !jitter.is_identity() {
+        augment::jitter_normalised(&mut out.image_chw, &jitter.sample(rng));
+    }
+    out
+}
+
 #[allow(clippy::too_many_arguments)]
 fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<&Set>, epoch: usize, total_steps: usize, devices: &[Device], bar: &ProgressBar) -> Result<(f32, Vec<(String, f32)>)> {
     let mut rng = rand_pcg::Pcg64::seed_from_u64(args.seed.wrapping_add(epoch as u64));
@@ -336,6 +365,7 @@ fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<
     let (mut loss_sum, mut count) = (0.0f32, 0usize);
     let mut last_terms = Vec::new();
     let jitter = ColourJitter::uniform(args.jitter);
+    let turn = RotationJitter { max_deg: args.rot_aug, prob: args.rot_aug_prob };
     for chunk in main.chunks(args.batch_size) {
         let progress = state.meta.step as f64 / total_steps.max(1) as f64;
         let lambda = (2.0 / (1.0 + (-GRL_RAMP * progress).exp()) - 1.0) as f32;
@@ -356,10 +386,10 @@ fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<
             }
             None => items.extend(chunk.iter().map(|&i| &real.items[i])),
         }
-        let jittered: Vec<Item>;
-        if !jitter.is_identity() {
-            jittered = items.iter().map(|it| augment::jittered(it, &jitter, &mut rng)).collect();
-            items = jittered.iter().collect();
+        let augmented: Vec<Item>;
+        if !jitter.is_identity() || !turn.is_identity() {
+            augmented = items.iter().map(|it| augment_item(it, &jitter, &turn, &norm, &mut rng)).collect();
+            items = augmented.iter().collect();
         }
         let domain_weight = (!args.no_da).then_some(args.domain_weight);
         let ctx = StepContext { lambda, grid: real.grid, p, sw, norm, domain_weight };
@@ -534,7 +564,7 @@ fn validate(state: &State, items: &[Item], device: &Device) -> (Option<f64>, Opt
     }
     let net = state.net.valid();
     let poses = eval::predict(&net, items, &state.meta.norm, DEFAULT_BATCH, &device.clone().without_autodiff());
-    let errors: Vec<(f64, f64)> = items.iter().zip(&poses).map(|(it, est)| synth::poses::pose_error(est, &it.c2w)).collect();
+    let errors: Vec<(f64, f64)> = items.iter().zip(&poses).map(|(it, est)| synth::poses::pose_error(est, &it.camera.c2w)).collect();
     let s = synth::poses::summarize(&errors);
     (Some(s.median_t_cm), Some(s.median_r_deg))
 }

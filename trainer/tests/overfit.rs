@@ -28,7 +28,7 @@ fn overfit(variant: Variant) -> (synth::poses::ErrorSummary, synth::poses::Error
     let errors = |net: &trainer::model::GrlocNet| -> Vec<(f64, f64)> {
         use burn::module::Module;
         let poses = trainer::eval::predict(&net.valid(), &items, &norm, 4, &burn::tensor::Device::flex());
-        items.iter().zip(&poses).map(|(it, p)| synth::poses::pose_error(p, &it.c2w)).collect()
+        items.iter().zip(&poses).map(|(it, p)| synth::poses::pose_error(p, &it.camera.c2w)).collect()
     };
     let before = synth::poses::summarize(&errors(&net));
     let steps = STEPS;
