@@ -192,6 +192,14 @@ pub fn widened(cam: &Camera, field: f64) -> Camera {
     Camera { width: w as u32, height: h as u32, cx: cam.cx + (w - cam.width as f64) / 2.0, cy: cam.cy + (h - cam.height as f64) / 2.0, ..*cam }
 }
 
+/// Why a pass's pose was not taken.
+enum PassFailure {
+    /// No pose: too few correspondences or inliers, or PnP failed.
+    NoPose(String),
+    /// A pose whose render lines up worse with the query than the current one.
+    NotBetter(String),
+}
+
 /// A pose estimate with its render and how well that render lines up with the query.
 struct Aligned {
     cam: Camera,
@@ -315,7 +323,15 @@ impl Refiner {
                         taken = Some(step);
                         break;
                     }
-                    Err(why) => failures.push(format!("{kind:?}: {why}").to_lowercase()),
+                    Err(PassFailure::NoPose(why)) => failures.push(format!("{kind:?}: {why}").to_lowercase()),
+                    // The fine matcher found a pose no better than the current one: converged,
+                    // the coarse one cannot do better.
+                    Err(PassFailure::NotBetter(why)) => {
+                        failures.push(format!("{kind:?}: {why}").to_lowercase());
+                        if pass > 0 {
+                            break;
+                        }
+                    }
                 }
             }
             let Some((next, report)) = taken else {
@@ -336,7 +352,7 @@ impl Refiner {
     /// One render-match-solve pass from `current` with `kind` (`coarse`: against a render of a
     /// wider field, [`widened`], with the coarse inlier floor): the new pose and its report, or
     /// why it was not taken (PnP failed, or its render lines up worse with the query).
-    fn try_pass(&mut self, current: &Aligned, gray: &Gray, kind: MatcherKind, coarse: bool, pass: usize) -> Result<std::result::Result<(Aligned, PassReport), String>> {
+    fn try_pass(&mut self, current: &Aligned, gray: &Gray, kind: MatcherKind, coarse: bool, pass: usize) -> Result<std::result::Result<(Aligned, PassReport), PassFailure>> {
         let c = if coarse && self.cfg.coarse_field > 1.0 {
             let wide = widened(&current.cam, self.cfg.coarse_field);
             let render = self.render(&wide)?;
@@ -348,17 +364,17 @@ impl Refiner {
         let pnp_cfg = PnpConfig { seed: self.cfg.pnp.seed.wrapping_add(pass as u64), min_inliers, ..self.cfg.pnp.clone() };
         let sol = match pnp::solve(&c.world, &c.query, &current.cam, &pnp_cfg) {
             Ok(sol) => sol,
-            Err(e) => return Ok(Err(e.to_string())),
+            Err(e) => return Ok(Err(PassFailure::NoPose(e.to_string()))),
         };
         let candidate = Aligned::at(self, Camera { c2w: sol.c2w, ..current.cam }, gray)?;
         // NaN (no opaque pixel) never passes this test.
         if !(candidate.score > current.score || current.score.is_nan() && candidate.score.is_finite()) {
-            return Ok(Err(format!(
+            return Ok(Err(PassFailure::NotBetter(format!(
                 "its pose ({} inliers) lines up worse with the query (render ZNCC {:.3} vs {:.3})",
                 sol.inliers.len(),
                 candidate.score,
                 current.score
-            )));
+            ))));
         }
         let (step_cm, step_deg) = pose_error(&sol.c2w, &current.cam.c2w);
         let report = PassReport { matches: c.world.len(), inliers: sol.inliers.len(), rmse_px: sol.rmse_px, step_cm, step_deg, matcher: kind };
