@@ -83,7 +83,7 @@ pub struct RefineConfig {
     /// at depth edges the expected depth blends foreground and background.
     pub max_depth_jump: f32,
     /// A refined pose further than this from the initial one is rejected (default 150 cm, 45°:
-    /// the SIFT pass brings back starts 1.2 m / 21° off on the procedural scene, and the render
+    /// the SIFT pass brings back starts up to 1.2 m and 24° off on the procedural scene, and the render
     /// comparison, not this bound, is what rejects wrong solutions: no accepted pose was worse
     /// than its start over its 100 test frames; BENCHMARKS.md, "refine", session 6).
     pub max_shift_cm: f64,
