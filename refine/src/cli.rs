@@ -57,11 +57,10 @@ pub struct Args {
     /// Matcher (matcher mode).
     #[arg(long, value_enum, default_value_t = MatcherKind::Lk)]
     pub matcher: MatcherKind,
-    /// Matcher of the first pass (wide baseline; it falls back to --matcher when it finds no
-    /// better pose).
+    /// Wide-baseline matcher of a pass where --matcher finds no pose (a start beyond its reach).
     #[arg(long, value_enum, default_value_t = MatcherKind::Sift)]
     pub coarse: MatcherKind,
-    /// Every pass uses --matcher (no wide-baseline first pass).
+    /// Every pass uses --matcher only (no wide-baseline fallback).
     #[arg(long)]
     pub no_coarse: bool,
     /// A refined pose further than this from its start is rejected (cm).
@@ -241,7 +240,7 @@ pub fn run(args: &Args) -> Result<()> {
     write_poses(&args.out, &refined)?;
     let (before, after) = (poses.errors(), refined.errors());
     let label = match args.mode {
-        Mode::Matcher if !args.no_coarse && args.coarse != args.matcher => format!("refined (matcher, {:?} then {:?})", args.coarse, args.matcher).to_lowercase(),
+        Mode::Matcher if !args.no_coarse && args.coarse != args.matcher => format!("refined (matcher, {:?} + {:?})", args.matcher, args.coarse).to_lowercase(),
         Mode::Matcher => format!("refined (matcher, {:?})", args.matcher).to_lowercase(),
         Mode::Photometric => "refined (photometric)".to_string(),
     };

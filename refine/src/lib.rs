@@ -5,10 +5,11 @@
 //!   depth at the current estimate ([`splat::render`]); match render to query ([`matcher`]);
 //!   lift the render's matched pixels to 3D with the rendered expected depth; PnP-RANSAC then a
 //!   least-squares polish on the inliers ([`pnp`]); repeat for a few passes while the pose still
-//!   moves. The first pass matches SIFT features against a render of a wider field (wide
-//!   baseline: a start a metre and 20 degrees off can still match, where RAP uses MASt3R);
-//!   the later passes track Shi-Tomasi corners by pyramidal Lucas-Kanade, forward-backward
-//!   checked (sub-pixel, but only within a few tens of centimetres and ~10 degrees). The true pose is a fixed point of this loop whatever the rendered depth's error (a
+//!   moves. Each pass tracks Shi-Tomasi corners by pyramidal Lucas-Kanade, forward-backward
+//!   checked (sub-pixel, but only within a few tens of centimetres and ~10 degrees); where
+//!   that finds no pose, it matches SIFT features against a render of a wider field instead
+//!   (wide baseline: a start a metre and 20 degrees off can still match, where RAP uses
+//!   MASt3R). The true pose is a fixed point of this loop whatever the rendered depth's error (a
 //!   render at the true pose matches the query with zero flow), so passes shrink the error.
 //! - [`Mode::Photometric`]: Adam steps on a twist of the pose that lower a gain-compensated L2
 //!   render-vs-query difference, through the splat backward pass ([`photometric`]).
@@ -60,18 +61,18 @@ pub struct RefineConfig {
     /// error stops falling after the third.
     pub passes: usize,
     pub matcher: MatcherConfig,
-    /// Matcher of the first pass when the start may be far off (default SIFT: wide baseline,
-    /// so a start a metre away still matches); later passes use `matcher.kind`, and the first
-    /// pass falls back to it when this one finds no better pose. `None`: `matcher.kind` only.
+    /// Matcher of a pass where `matcher.kind` finds no pose, i.e. a start beyond its reach
+    /// (default SIFT: wide baseline, so a start a metre away still matches; on the first pass
+    /// also where the fine pose is no better). `None`: `matcher.kind` only.
     pub coarse: Option<MatcherKind>,
-    /// The coarse pass renders a field this many times wider and taller than the query's (same
-    /// focal length, image grown about the principal point), so a start that looks the wrong
+    /// The coarse matcher matches a render of a field this many times wider and taller than the
+    /// query's (same focal length, image grown about the principal point), so a start that looks the wrong
     /// way by more than half the field of view still shares part of its render with the query
     /// (default 2: on the procedural scene it refined 19 of 60 network poses, a field of 1 15,
     /// a field of 3 also 19 at twice the time; BENCHMARKS.md, "refine", session 6).
     pub coarse_field: f64,
-    /// Fewest PnP inliers the coarse pass needs (fewer than `pnp.min_inliers`: its pose is only
-    /// a start for the fine passes, and the render comparison still has to accept it). Default
+    /// Fewest PnP inliers a coarse-matcher pose needs (fewer than `pnp.min_inliers`: its pose is
+    /// only a start for the fine passes, and the render comparison still has to accept it). Default
     /// 8: from the procedural scene's network poses, 12 for every pass refined 14 of 100.
     pub coarse_min_inliers: usize,
     pub pnp: PnpConfig,
@@ -298,8 +299,8 @@ impl Refiner {
     /// Render-match-solve passes. A pass's pose is taken only if its render lines up with the
     /// query better than the current one ([`Refiner::alignment`]): on an under-fitted model a
     /// PnP solution with enough inliers can still be worse (seen on the procedural scene: 5 cm
-    /// -> 10.9 cm from a 22 dB model), and the render comparison catches most of those. The
-    /// first pass tries [`RefineConfig::coarse`] before `matcher.kind`.
+    /// -> 10.9 cm from a 22 dB model), and the render comparison catches most of those. A pass
+    /// falls back to [`RefineConfig::coarse`] where `matcher.kind` finds no pose.
     fn refine_matcher(&mut self, query: &::image::RgbImage, init: &Camera) -> Result<Outcome> {
         let gray = Gray::from_rgb8(query);
         let mut current = Aligned::at(self, *init, &gray)?;
@@ -307,10 +308,9 @@ impl Refiner {
         let mut note = None;
         for pass in 0..self.cfg.passes.max(1) {
             let fine = self.cfg.matcher.kind;
-            // The coarse matcher first on the first pass, as a fallback on later ones (a rough
-            // coarse pose can still be outside the fine matcher's reach).
+            // The fine matcher first; the coarse one where it finds no pose (a start beyond its
+            // reach), or on the first pass also where its pose is no better.
             let kinds: Vec<MatcherKind> = match self.cfg.coarse {
-                Some(coarse) if coarse != fine && pass == 0 => vec![coarse, fine],
                 Some(coarse) if coarse != fine => vec![fine, coarse],
                 _ => vec![fine],
             };
@@ -324,8 +324,8 @@ impl Refiner {
                         break;
                     }
                     Err(PassFailure::NoPose(why)) => failures.push(format!("{kind:?}: {why}").to_lowercase()),
-                    // The fine matcher found a pose no better than the current one: converged,
-                    // the coarse one cannot do better.
+                    // After the first pass a fine pose no better than the current one means
+                    // converged: the coarse matcher cannot do better.
                     Err(PassFailure::NotBetter(why)) => {
                         failures.push(format!("{kind:?}: {why}").to_lowercase());
                         if pass > 0 {

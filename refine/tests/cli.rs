@@ -71,7 +71,7 @@ fn refines_perturbed_ground_truth_and_writes_the_report() {
     let o = refine(&f.dir, &["--perturb-from-gt", "5", "3", "--splat", "room.ply", "--scene", "room", "--data-root", ".", "--out", "refined.json"]);
     let log = text(&o);
     assert!(o.status.success(), "{log}");
-    assert!(log.contains("| initial |") && log.contains("| refined (matcher, sift then lk) |"), "{log}");
+    assert!(log.contains("| initial |") && log.contains("| refined (matcher, lk + sift) |"), "{log}");
     let init = read_poses(&f.dir.join("refined.init.json")).unwrap();
     let out = read_poses(&f.dir.join("refined.json")).unwrap();
     assert_eq!(out.poses.len(), f.test.len());

@@ -14,7 +14,7 @@
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::data::{Item, IMAGENET_MEAN, IMAGENET_STD};
+use crate::data::{IMAGENET_MEAN, IMAGENET_STD};
 
 /// ITU-R 601 luma weights (torchvision `rgb_to_grayscale`).
 const GRAY_WEIGHTS: [f32; 3] = [0.299, 0.587, 0.114];
@@ -49,13 +49,6 @@ impl ColourJitter {
         let mut factor = |s: f32| if s > 0.0 { rng.random_range((1.0 - s).max(0.0)..=1.0 + s) } else { 1.0 };
         JitterFactors { brightness: factor(self.brightness), contrast: factor(self.contrast), saturation: factor(self.saturation) }
     }
-}
-
-/// A copy of `item` with freshly drawn jitter on its image.
-pub fn jittered(item: &Item, jitter: &ColourJitter, rng: &mut impl Rng) -> Item {
-    let mut out = item.clone();
-    jitter_normalised(&mut out.image_chw, &jitter.sample(rng));
-    out
 }
 
 /// Applies `f` to `rgb_3hw` (`[3, h, w]` planes in [0, 1]) in place.

@@ -6,5 +6,5 @@
 pub mod colour;
 pub mod rotation;
 
-pub use colour::{jitter_normalised, jitter_rgb, jittered, ColourJitter, JitterFactors};
+pub use colour::{jitter_normalised, jitter_rgb, ColourJitter, JitterFactors};
 pub use rotation::{rotated, RotationJitter};

@@ -4,10 +4,12 @@
 //! 2nd ed., 8.4.2), exact whatever the scene's depth, and its targets follow from the new pose
 //! alone: rays `R Δ d_cam`, points `c + R Δ d_cam` (the intrinsics, hence `d_cam`, stay).
 //!
-//! Why: along a recorded trajectory (and RAP's perturbations of it) where the camera stands
-//! and where it looks are correlated, so a regressor can read its position off the view
-//! direction; held-out trajectories break that correlation. Turning real frames in place gives
-//! real-domain views of new orientations at the same centre, with exact labels and no render.
+//! Why it was tried: along a recorded trajectory (and RAP's perturbations of it) where the
+//! camera stands and where it looks are correlated, so a regressor can read its position off
+//! the view direction; held-out trajectories break that correlation. Turning real frames in
+//! place gives real-domain views of new orientations at the same centre, with exact labels and
+//! no render. On the procedural scene it measured no better (BENCHMARKS.md, trainer, session
+//! 6), so `trainer fit` leaves it off unless `--rot-aug` is given.
 //! Pixels the original did not see are filled with the ImageNet mean (0 after normalisation).
 use glam::{DMat3, DMat4, DVec3};
 use rand::Rng;
