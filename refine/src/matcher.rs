@@ -338,17 +338,13 @@ pub fn match_sift(render: &Gray, query: &Gray, mask: Option<&[bool]>, cfg: &Matc
     use kornia_imgproc::features::{sift_match_descriptors, DESCR_LEN};
     let mut fr = sift_features(render, cfg.sift_contrast);
     if let Some(mask) = mask {
-        let keep: Vec<bool> = fr
-            .keypoints
-            .iter()
-            .map(|k| {
-                let (u, v) = (k.x.round() as isize, k.y.round() as isize);
-                u >= 0 && v >= 0 && (u as usize) < render.width && (v as usize) < render.height && mask[v as usize * render.width + u as usize]
-            })
-            .collect();
-        let descriptors = fr.descriptors.chunks_exact(DESCR_LEN).zip(&keep).filter(|(_, k)| **k).flat_map(|(d, _)| d.iter().copied()).collect();
-        fr.keypoints = fr.keypoints.iter().zip(&keep).filter(|(_, k)| **k).map(|(p, _)| *p).collect();
-        fr.descriptors = descriptors;
+        let liftable = |k: &kornia_imgproc::features::SiftKeypoint| {
+            let (u, v) = (k.x.round() as isize, k.y.round() as isize);
+            u >= 0 && v >= 0 && (u as usize) < render.width && (v as usize) < render.height && mask[v as usize * render.width + u as usize]
+        };
+        let keep: Vec<usize> = (0..fr.len()).filter(|&i| liftable(&fr.keypoints[i])).collect();
+        fr.descriptors = keep.iter().flat_map(|&i| fr.descriptors[i * DESCR_LEN..(i + 1) * DESCR_LEN].to_vec()).collect();
+        fr.keypoints = keep.iter().map(|&i| fr.keypoints[i]).collect();
     }
     let fq = sift_features(query, cfg.sift_contrast);
     if fr.is_empty() || fq.is_empty() {

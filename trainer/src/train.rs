@@ -44,7 +44,7 @@ pub const DEFAULT_WARMUP_FRACTION: f64 = 0.3;
 /// `ColorJitter(0.4, 0.4, 0.4)`, the usual setting of pose regressors' appearance augmentation.
 pub const DEFAULT_JITTER: f32 = 0.4;
 /// Rotation augmentation range per axis (degrees); off by default. Measured on the procedural
-/// pipeline (BENCHMARKS.md, "trainer: augmentation"): +-10 deg (RAP's 7-Scenes rotation noise)
+/// pipeline (BENCHMARKS.md, trainer, "Session 6: perturbation range, rotation augmentation, ..."): +-10 deg (RAP's 7-Scenes rotation noise)
 /// on half the items gave 98.4 cm / 22.1 deg against 100.9 cm / 17.9 deg without.
 pub const DEFAULT_ROT_AUG_DEG: f64 = 0.0;
 /// Share of training items turned by the rotation augmentation (the rest stay as recorded).
