@@ -69,6 +69,9 @@ pub struct Args {
     /// A refined pose turned further than this from its start is rejected (degrees).
     #[arg(long, default_value_t = RefineConfig::default().max_shift_deg)]
     pub max_shift_deg: f64,
+    /// Fewest PnP inliers for a wide-baseline (--coarse) pose, a start for the fine passes.
+    #[arg(long, default_value_t = RefineConfig::default().coarse_min_inliers)]
+    pub coarse_min_inliers: usize,
     /// Most render-match-solve passes (matcher mode).
     #[arg(long, default_value_t = RefineConfig::default().passes)]
     pub passes: usize,
@@ -192,6 +195,7 @@ pub fn run(args: &Args) -> Result<()> {
         passes: args.passes,
         matcher: crate::matcher::MatcherConfig { kind: args.matcher, ..Default::default() },
         coarse: (!args.no_coarse).then_some(args.coarse),
+        coarse_min_inliers: args.coarse_min_inliers,
         max_shift_cm: args.max_shift_cm,
         max_shift_deg: args.max_shift_deg,
         pnp: crate::pnp::PnpConfig { min_inliers: args.min_inliers, seed: args.seed, ..Default::default() },

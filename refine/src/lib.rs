@@ -9,7 +9,8 @@
 //!   checked (sub-pixel, but only within a few tens of centimetres and ~10 degrees); where
 //!   that finds no pose, it matches SIFT features against a render of a wider field instead
 //!   (wide baseline: a start a metre and 20 degrees off can still match, where RAP uses
-//!   MASt3R). The true pose is a fixed point of this loop whatever the rendered depth's error (a
+//!   MASt3R); a SIFT pose with fewer inliers than a fine one needs stands only once a later
+//!   LK pass confirms it. The true pose is a fixed point of this loop whatever the rendered depth's error (a
 //!   render at the true pose matches the query with zero flow), so passes shrink the error.
 //! - [`Mode::Photometric`]: Adam steps on a twist of the pose that lower a gain-compensated L2
 //!   render-vs-query difference, through the splat backward pass ([`photometric`]).
@@ -72,8 +73,11 @@ pub struct RefineConfig {
     /// a field of 3 also 19 at twice the time; BENCHMARKS.md, "refine", session 6).
     pub coarse_field: f64,
     /// Fewest PnP inliers a coarse-matcher pose needs (fewer than `pnp.min_inliers`: its pose is
-    /// only a start for the fine passes, and the render comparison still has to accept it). Default
-    /// 8: from the procedural scene's network poses, 12 for every pass refined 14 of 100.
+    /// only a start, which the render comparison has to accept and a later fine pass has to
+    /// confirm, [`confirmed_passes`]). Default 6: from the procedural scene's network poses of
+    /// three seeds, 6 refined 24, 23 and 21 of 100 where 8 refined 20, 19 and 14, none worse than
+    /// its start (without the confirmation two 6-inlier poses of 100 were; 5 gave the same as 6;
+    /// 12 for every pass refined 14; BENCHMARKS.md, "refine", session 7).
     pub coarse_min_inliers: usize,
     pub pnp: PnpConfig,
     pub photometric: PhotometricConfig,
@@ -103,7 +107,7 @@ impl Default for RefineConfig {
             matcher: MatcherConfig::default(),
             coarse: Some(MatcherKind::Sift),
             coarse_field: 2.0,
-            coarse_min_inliers: 8,
+            coarse_min_inliers: 6,
             pnp: PnpConfig::default(),
             photometric: PhotometricConfig::default(),
             min_alpha: 0.95,
@@ -305,6 +309,8 @@ impl Refiner {
         let gray = Gray::from_rgb8(query);
         let mut current = Aligned::at(self, *init, &gray)?;
         let mut passes = vec![];
+        // The pose after each taken pass.
+        let mut poses: Vec<DMat4> = vec![];
         let mut note = None;
         for pass in 0..self.cfg.passes.max(1) {
             let fine = self.cfg.matcher.kind;
@@ -341,12 +347,33 @@ impl Refiner {
             };
             let converged = report.step_cm < self.cfg.converge_cm && report.step_deg < self.cfg.converge_deg;
             passes.push(report);
+            poses.push(next.cam.c2w);
             current = next;
             if converged {
                 break;
             }
         }
-        Ok(Outcome { c2w: current.cam.c2w, kept_initial: passes.is_empty(), note, passes, losses: vec![], seconds: 0.0 })
+        // A coarse pose with fewer inliers than a fine one needs is only a start: where no fine
+        // pass confirmed it, the last confirmed pose (or the initial one) stands.
+        let confirmed = confirmed_passes(&passes, self.cfg.matcher.kind, self.cfg.pnp.min_inliers);
+        if confirmed < passes.len() {
+            let last = &passes[passes.len() - 1];
+            let kept = if confirmed == 0 { "kept the initial pose".to_string() } else { format!("kept pass {confirmed}'s pose") };
+            // The later pass's failure, without its own "kept ..." (superseded here).
+            let why = note.take().map(|n: String| format!("; then {}", n.split_once(": ").map_or(n.as_str(), |(_, r)| r))).unwrap_or_default();
+            note = Some(format!(
+                "{kept}: the {:?} pose of pass {} ({} inliers, fewer than {}) was not confirmed by a {:?} pass{why}",
+                last.matcher,
+                passes.len(),
+                last.inliers,
+                self.cfg.pnp.min_inliers,
+                self.cfg.matcher.kind
+            ));
+            passes.truncate(confirmed);
+            poses.truncate(confirmed);
+        }
+        let c2w = poses.last().copied().unwrap_or(init.c2w);
+        Ok(Outcome { c2w, kept_initial: passes.is_empty(), note, passes, losses: vec![], seconds: 0.0 })
     }
 
     /// One render-match-solve pass from `current` with `kind` (`coarse`: against a render of a
@@ -398,8 +425,35 @@ impl Refiner {
     }
 }
 
+/// How many of `passes` stand: up to the last one made by the `fine` matcher or with at least
+/// `min_inliers` inliers (a later coarse pose with fewer is only an unconfirmed start).
+pub fn confirmed_passes(passes: &[PassReport], fine: MatcherKind, min_inliers: usize) -> usize {
+    passes.iter().rposition(|p| p.matcher == fine || p.inliers >= min_inliers).map_or(0, |i| i + 1)
+}
+
 /// `c2w` with its rotation block re-orthonormalised (poses read from files carry rounding).
 pub fn clean_pose(c2w: &DMat4) -> DMat4 {
     let q = glam::DQuat::from_mat3(&glam::DMat3::from_mat4(*c2w)).normalize();
     DMat4::from_rotation_translation(q, c2w.w_axis.truncate())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pass(matcher: MatcherKind, inliers: usize) -> PassReport {
+        PassReport { matches: inliers, inliers, rmse_px: 0.5, step_cm: 1.0, step_deg: 0.1, matcher }
+    }
+
+    #[test]
+    fn a_coarse_pass_stands_only_when_confirmed() {
+        use MatcherKind::{Lk, Sift};
+        let n = |passes: &[PassReport]| confirmed_passes(passes, Lk, 20);
+        assert_eq!(n(&[]), 0);
+        assert_eq!(n(&[pass(Sift, 7)]), 0);
+        assert_eq!(n(&[pass(Sift, 7), pass(Lk, 30)]), 2);
+        assert_eq!(n(&[pass(Sift, 25)]), 1);
+        assert_eq!(n(&[pass(Lk, 30), pass(Sift, 7)]), 1);
+        assert_eq!(n(&[pass(Sift, 7), pass(Lk, 30), pass(Sift, 6)]), 2);
+    }
 }

@@ -77,6 +77,23 @@ fn a_coarse_sift_pass_brings_far_starts_back() {
     r.cfg = RefineConfig::default();
 }
 
+/// A coarse pose is only a start: with the fine passes unable to take any pose (their inlier
+/// floor out of reach), the SIFT pose of a far start, right as it is, is not the result.
+#[test]
+fn an_unconfirmed_coarse_pose_is_not_kept() {
+    let mut r = refiner();
+    let gt = gt_cameras()[0];
+    let query = r.render(&gt).unwrap().rgb8();
+    let init = Camera { c2w: perturb_pose(&gt.c2w, 80.0, 20.0, &mut rand_pcg::Pcg64::seed_from_u64(21)), ..gt };
+    r.cfg = RefineConfig { max_shift_cm: 150.0, max_shift_deg: 45.0, ..Default::default() };
+    r.cfg.pnp.min_inliers = 100_000;
+    let out = r.refine(&query, &init).unwrap();
+    assert!(out.kept_initial && out.c2w == init.c2w && out.passes.is_empty(), "{:?} {:?}", out.passes, out.note);
+    let note = out.note.expect("a note");
+    assert!(note.starts_with("kept the initial pose: the Sift pose of pass ") && note.contains("not confirmed by a Lk pass"), "{note}");
+    r.cfg = RefineConfig::default();
+}
+
 #[test]
 fn fallback_keeps_the_initial_pose_and_says_why() {
     let mut r = refiner();
