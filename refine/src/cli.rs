@@ -72,6 +72,10 @@ pub struct Args {
     /// Fewest PnP inliers for a wide-baseline (--coarse) pose, a start for the fine passes.
     #[arg(long, default_value_t = RefineConfig::default().coarse_min_inliers)]
     pub coarse_min_inliers: usize,
+    /// The wide-baseline matcher matches luma only, not also the opponent-colour planes
+    /// (R-G, R+G-2B).
+    #[arg(long)]
+    pub coarse_luma_only: bool,
     /// Most render-match-solve passes (matcher mode).
     #[arg(long, default_value_t = RefineConfig::default().passes)]
     pub passes: usize,
@@ -196,6 +200,7 @@ pub fn run(args: &Args) -> Result<()> {
         matcher: crate::matcher::MatcherConfig { kind: args.matcher, ..Default::default() },
         coarse: (!args.no_coarse).then_some(args.coarse),
         coarse_min_inliers: args.coarse_min_inliers,
+        coarse_colour: !args.coarse_luma_only,
         max_shift_cm: args.max_shift_cm,
         max_shift_deg: args.max_shift_deg,
         pnp: crate::pnp::PnpConfig { min_inliers: args.min_inliers, seed: args.seed, ..Default::default() },

@@ -34,6 +34,21 @@ impl Gray {
         Gray { width: w as usize, height: h as usize, data }
     }
 
+    /// The two opponent-colour planes of an interleaved `[h][w][3]` RGB plane in [0, 1]:
+    /// `(R - G) / 2 + 1/2` and `(R + G - 2B) / 4 + 1/2`, both in [0, 1]. They carry the edges
+    /// between colours of equal luma (a pink wall beside a blue one), which luma loses.
+    pub fn opponent_f32(width: usize, height: usize, rgb: &[f32]) -> [Gray; 2] {
+        let rg = rgb.chunks_exact(3).map(|p| 0.5 * (p[0] - p[1]) + 0.5).collect();
+        let yb = rgb.chunks_exact(3).map(|p| 0.25 * (p[0] + p[1] - 2.0 * p[2]) + 0.5).collect();
+        [Gray { width, height, data: rg }, Gray { width, height, data: yb }]
+    }
+
+    /// [`Gray::opponent_f32`] of an 8-bit RGB image.
+    pub fn opponent_rgb8(img: &image::RgbImage) -> [Gray; 2] {
+        let rgb: Vec<f32> = img.as_raw().iter().map(|v| *v as f32 / 255.0).collect();
+        Gray::opponent_f32(img.width() as usize, img.height() as usize, &rgb)
+    }
+
     /// Zero-normalised cross-correlation with `other` (same size) over the pixels where `mask`
     /// holds; in [-1, 1], NaN when fewer than two pixels or a constant image leave no variance.
     /// Gain and offset invariant, so exposure differences between render and query cancel.

@@ -39,7 +39,7 @@ use splat::render::{GpuScene, RenderOptions, Renderer};
 use synth::poses::pose_error;
 
 use crate::image::Gray;
-use crate::matcher::{match_images, MatcherConfig, MatcherKind};
+use crate::matcher::{match_images, Match, MatcherConfig, MatcherKind};
 use crate::photometric::{Photometric, PhotometricConfig};
 use crate::pnp::PnpConfig;
 
@@ -79,6 +79,11 @@ pub struct RefineConfig {
     /// its start (without the confirmation two 6-inlier poses of 100 were; 5 gave the same as 6;
     /// 12 for every pass refined 14; BENCHMARKS.md, "refine", session 7).
     pub coarse_min_inliers: usize,
+    /// The coarse matcher also matches the two opponent-colour planes
+    /// ([`Refiner::colour_correspondences_in`]; default on: from the procedural scene's network
+    /// poses of three seeds it refined 39, 47 and 45 of 100 where luma alone refined 24, 23 and
+    /// 21, none worse, at about twice the time per query; BENCHMARKS.md, "refine", session 7).
+    pub coarse_colour: bool,
     pub pnp: PnpConfig,
     pub photometric: PhotometricConfig,
     /// Rendered alpha above which a render pixel may be lifted to 3D (default 0.95: the expected
@@ -108,6 +113,7 @@ impl Default for RefineConfig {
             coarse: Some(MatcherKind::Sift),
             coarse_field: 2.0,
             coarse_min_inliers: 6,
+            coarse_colour: true,
             pnp: PnpConfig::default(),
             photometric: PhotometricConfig::default(),
             min_alpha: 0.95,
@@ -155,6 +161,34 @@ pub struct Correspondences {
     pub query: Vec<DVec2>,
     /// Render-side pixel positions (K coordinates).
     pub render_px: Vec<DVec2>,
+}
+
+/// Matches of two colour planes whose query points lie closer than this (pixels) are one.
+pub const DUPLICATE_MATCH_PX: f32 = 1.5;
+
+/// Adds to `matches` each of `more` whose query point lies [`DUPLICATE_MATCH_PX`] or further
+/// from every match already there.
+pub fn merge_matches(matches: &mut Vec<Match>, more: Vec<Match>) {
+    for m in more {
+        let near = |n: &Match| (n.query[0] - m.query[0]).hypot(n.query[1] - m.query[1]) < DUPLICATE_MATCH_PX;
+        if !matches.iter().any(near) {
+            matches.push(m);
+        }
+    }
+}
+
+/// Lifts the render side of `matches` (render `out` made at `cam`) to 3D with its depth.
+fn lifted(out: &RenderOutput, cam: &Camera, matches: &[Match]) -> Correspondences {
+    let mut c = Correspondences::default();
+    for m in matches {
+        let (u, v) = ((m.render[0] - 0.5).round() as usize, (m.render[1] - 0.5).round() as usize);
+        let d = out.depth[v * out.width as usize + u] as f64;
+        let px = DVec2::new(m.render[0] as f64, m.render[1] as f64);
+        c.world.push(lift(cam, px, d));
+        c.query.push(DVec2::new(m.query[0] as f64, m.query[1] as f64));
+        c.render_px.push(px);
+    }
+    c
 }
 
 /// Pixels whose rendered depth may be lifted: covered (alpha), positive depth, no depth edge.
@@ -260,16 +294,22 @@ impl Refiner {
         let mask = liftable_mask(out, self.cfg.min_alpha, self.cfg.max_depth_jump);
         let render = Gray::from_rgb_f32(out.width as usize, out.height as usize, &out.rgb);
         let matches = match_images(&render, query, Some(&mask), &MatcherConfig { kind, ..self.cfg.matcher.clone() });
-        let mut c = Correspondences::default();
-        for m in matches {
-            let (u, v) = ((m.render[0] - 0.5).round() as usize, (m.render[1] - 0.5).round() as usize);
-            let d = out.depth[v * out.width as usize + u] as f64;
-            let px = DVec2::new(m.render[0] as f64, m.render[1] as f64);
-            c.world.push(lift(cam, px, d));
-            c.query.push(DVec2::new(m.query[0] as f64, m.query[1] as f64));
-            c.render_px.push(px);
+        lifted(out, cam, &matches)
+    }
+
+    /// [`Refiner::correspondences_in`] on luma and on the two opponent-colour planes
+    /// ([`Gray::opponent_f32`]; `query_colour` is the query's), the planes' matches added where
+    /// their query point is not within [`DUPLICATE_MATCH_PX`] of one already found (a feature
+    /// seen in two planes must not count twice towards the inlier floor).
+    pub fn colour_correspondences_in(&self, out: &RenderOutput, query: &Gray, query_colour: &[Gray; 2], cam: &Camera, kind: MatcherKind) -> Correspondences {
+        let mask = liftable_mask(out, self.cfg.min_alpha, self.cfg.max_depth_jump);
+        let (w, h) = (out.width as usize, out.height as usize);
+        let cfg = MatcherConfig { kind, ..self.cfg.matcher.clone() };
+        let mut matches = match_images(&Gray::from_rgb_f32(w, h, &out.rgb), query, Some(&mask), &cfg);
+        for (render_plane, query_plane) in Gray::opponent_f32(w, h, &out.rgb).iter().zip(query_colour) {
+            merge_matches(&mut matches, match_images(render_plane, query_plane, Some(&mask), &cfg));
         }
-        c
+        lifted(out, cam, &matches)
     }
 
     /// Refines `init` (a camera of the query's size) against `query`.
@@ -307,6 +347,7 @@ impl Refiner {
     /// falls back to [`RefineConfig::coarse`] where `matcher.kind` finds no pose.
     fn refine_matcher(&mut self, query: &::image::RgbImage, init: &Camera) -> Result<Outcome> {
         let gray = Gray::from_rgb8(query);
+        let colour = self.cfg.coarse_colour.then(|| Gray::opponent_rgb8(query));
         let mut current = Aligned::at(self, *init, &gray)?;
         let mut passes = vec![];
         // The pose after each taken pass.
@@ -324,7 +365,7 @@ impl Refiner {
             let mut taken = None;
             for kind in kinds {
                 let coarse = Some(kind) == self.cfg.coarse && kind != fine;
-                match self.try_pass(&current, &gray, kind, coarse, pass)? {
+                match self.try_pass(&current, &gray, colour.as_ref(), kind, coarse, pass)? {
                     Ok(step) => {
                         taken = Some(step);
                         break;
@@ -379,11 +420,14 @@ impl Refiner {
     /// One render-match-solve pass from `current` with `kind` (`coarse`: against a render of a
     /// wider field, [`widened`], with the coarse inlier floor): the new pose and its report, or
     /// why it was not taken (PnP failed, or its render lines up worse with the query).
-    fn try_pass(&mut self, current: &Aligned, gray: &Gray, kind: MatcherKind, coarse: bool, pass: usize) -> Result<std::result::Result<(Aligned, PassReport), PassFailure>> {
+    fn try_pass(&mut self, current: &Aligned, gray: &Gray, colour: Option<&[Gray; 2]>, kind: MatcherKind, coarse: bool, pass: usize) -> Result<std::result::Result<(Aligned, PassReport), PassFailure>> {
         let c = if coarse && self.cfg.coarse_field > 1.0 {
             let wide = widened(&current.cam, self.cfg.coarse_field);
             let render = self.render(&wide)?;
-            self.correspondences_in(&render, gray, &wide, kind)
+            match colour {
+                Some(colour) => self.colour_correspondences_in(&render, gray, colour, &wide, kind),
+                None => self.correspondences_in(&render, gray, &wide, kind),
+            }
         } else {
             self.correspondences_in(&current.render, gray, &current.cam, kind)
         };
@@ -455,5 +499,16 @@ mod tests {
         assert_eq!(n(&[pass(Sift, 25)]), 1);
         assert_eq!(n(&[pass(Lk, 30), pass(Sift, 7)]), 1);
         assert_eq!(n(&[pass(Sift, 7), pass(Lk, 30), pass(Sift, 6)]), 2);
+    }
+
+    #[test]
+    fn merged_matches_skip_query_points_already_matched() {
+        let m = |q: [f32; 2]| Match { render: [1.0, 1.0], query: q };
+        let mut matches = vec![m([10.0, 10.0])];
+        merge_matches(&mut matches, vec![m([11.0, 10.5]), m([12.0, 10.0]), m([12.5, 10.0])]);
+        // (11, 10.5) is 1.12 px from (10, 10): a duplicate; (12, 10) is 2 px away: new; (12.5, 10)
+        // is 0.5 px from it: a duplicate of the one just added.
+        let q: Vec<[f32; 2]> = matches.iter().map(|m| m.query).collect();
+        assert_eq!(q, vec![[10.0, 10.0], [12.0, 10.0]]);
     }
 }

@@ -7,6 +7,39 @@ use refine::matcher::{corners, match_images, MatcherConfig, MatcherKind};
 use refine::pnp::{self, PnpConfig, PnpFailure};
 use splat::camera::Camera;
 
+/// Colour planes that luma cannot see: a texture that moves between two colours of equal luma
+/// (Rec. 601: pink (0.8, 0.3, 0.5) and green (0.2, 0.6, 0.5291) both have luma 0.4723)
+/// gives SIFT nothing on luma and matches on the opponent planes, each at the known shift.
+#[test]
+fn opponent_planes_match_an_isoluminant_texture_that_luma_cannot() {
+    let f = texture(6);
+    let (w, h, shift) = (160usize, 120usize, (6.0, -4.0));
+    let (a, b) = ([0.8f32, 0.3, 0.5], [0.2f32, 0.6, 0.5291]);
+    let rgb_of = |dx: f64, dy: f64| -> Vec<f32> {
+        let mut rgb = Vec::with_capacity(w * h * 3);
+        for v in 0..h {
+            for u in 0..w {
+                let t = f(u as f64 + 0.5 - dx, v as f64 + 0.5 - dy).clamp(0.0, 1.0);
+                rgb.extend((0..3).map(|c| a[c] + t * (b[c] - a[c])));
+            }
+        }
+        rgb
+    };
+    let (render, query) = (rgb_of(0.0, 0.0), rgb_of(shift.0, shift.1));
+    let cfg = MatcherConfig { kind: MatcherKind::Sift, ..Default::default() };
+    let luma = match_images(&Gray::from_rgb_f32(w, h, &render), &Gray::from_rgb_f32(w, h, &query), None, &cfg);
+    assert!(luma.len() < 5, "{} luma matches on an isoluminant texture", luma.len());
+    let (rp, qp) = (Gray::opponent_f32(w, h, &render), Gray::opponent_f32(w, h, &query));
+    let mut total = 0;
+    for (r, q) in rp.iter().zip(&qp) {
+        let m = match_images(r, q, None, &cfg);
+        let good = m.iter().filter(|m| ((m.query[0] - m.render[0]) as f64 - shift.0).abs() < 1.0 && ((m.query[1] - m.render[1]) as f64 - shift.1).abs() < 1.0).count();
+        assert!(good * 10 >= m.len() * 8, "{good} of {} opponent-plane matches at the shift", m.len());
+        total += m.len();
+    }
+    assert!(total >= 30, "{total} opponent-plane matches");
+}
+
 /// A smooth random texture: a sum of blobs, sampled at continuous positions so that a shifted
 /// copy is exact.
 fn texture(seed: u64) -> impl Fn(f64, f64) -> f32 {
