@@ -7,7 +7,8 @@
 //!   least-squares polish on the inliers ([`pnp`]); repeat for a few passes while the pose still
 //!   moves. Each pass tracks Shi-Tomasi corners by pyramidal Lucas-Kanade, forward-backward
 //!   checked (sub-pixel, but only within a few tens of centimetres and ~10 degrees); where
-//!   that finds no pose, it matches SIFT features against a render of a wider field instead
+//!   that finds no pose, it matches SIFT features (on luma and on the two opponent-colour
+//!   planes) against a render of a wider field instead
 //!   (wide baseline: a start a metre and 20 degrees off can still match, where RAP uses
 //!   MASt3R); a SIFT pose with fewer inliers than a fine one needs stands only once a later
 //!   LK pass confirms it. The true pose is a fixed point of this loop whatever the rendered depth's error (a
