@@ -81,7 +81,7 @@ pub struct RefineConfig {
     /// 12 for every pass refined 14; BENCHMARKS.md, "refine", session 7).
     pub coarse_min_inliers: usize,
     /// The coarse matcher also matches the two opponent-colour planes
-    /// ([`Refiner::colour_correspondences_in`]; default on: from the procedural scene's network
+    /// ([`Refiner::correspondences_with`]; default on: from the procedural scene's network
     /// poses of three seeds it refined 39, 47 and 45 of 100 where luma alone refined 24, 23 and
     /// 21, none worse, at about twice the time per query; BENCHMARKS.md, "refine", session 7).
     pub coarse_colour: bool,
@@ -292,23 +292,22 @@ impl Refiner {
     /// Matches the render `out` (made at `cam`) to `query` with `kind` and lifts the render side
     /// to 3D.
     pub fn correspondences_in(&self, out: &RenderOutput, query: &Gray, cam: &Camera, kind: MatcherKind) -> Correspondences {
-        let mask = liftable_mask(out, self.cfg.min_alpha, self.cfg.max_depth_jump);
-        let render = Gray::from_rgb_f32(out.width as usize, out.height as usize, &out.rgb);
-        let matches = match_images(&render, query, Some(&mask), &MatcherConfig { kind, ..self.cfg.matcher.clone() });
-        lifted(out, cam, &matches)
+        self.correspondences_with(out, query, None, cam, kind)
     }
 
-    /// [`Refiner::correspondences_in`] on luma and on the two opponent-colour planes
-    /// ([`Gray::opponent_f32`]; `query_colour` is the query's), the planes' matches added where
-    /// their query point is not within [`DUPLICATE_MATCH_PX`] of one already found (a feature
-    /// seen in two planes must not count twice towards the inlier floor).
-    pub fn colour_correspondences_in(&self, out: &RenderOutput, query: &Gray, query_colour: &[Gray; 2], cam: &Camera, kind: MatcherKind) -> Correspondences {
+    /// [`Refiner::correspondences_in`], and with `query_colour` (the query's
+    /// [`Gray::opponent_f32`] planes) also on the two opponent-colour planes, their matches added
+    /// where the query point is not within [`DUPLICATE_MATCH_PX`] of one already found (a
+    /// feature seen in two planes must not count twice towards the inlier floor).
+    pub fn correspondences_with(&self, out: &RenderOutput, query: &Gray, query_colour: Option<&[Gray; 2]>, cam: &Camera, kind: MatcherKind) -> Correspondences {
         let mask = liftable_mask(out, self.cfg.min_alpha, self.cfg.max_depth_jump);
         let (w, h) = (out.width as usize, out.height as usize);
         let cfg = MatcherConfig { kind, ..self.cfg.matcher.clone() };
         let mut matches = match_images(&Gray::from_rgb_f32(w, h, &out.rgb), query, Some(&mask), &cfg);
-        for (render_plane, query_plane) in Gray::opponent_f32(w, h, &out.rgb).iter().zip(query_colour) {
-            merge_matches(&mut matches, match_images(render_plane, query_plane, Some(&mask), &cfg));
+        if let Some(query_colour) = query_colour {
+            for (render_plane, query_plane) in Gray::opponent_f32(w, h, &out.rgb).iter().zip(query_colour) {
+                merge_matches(&mut matches, match_images(render_plane, query_plane, Some(&mask), &cfg));
+            }
         }
         lifted(out, cam, &matches)
     }
@@ -425,10 +424,7 @@ impl Refiner {
         let c = if coarse && self.cfg.coarse_field > 1.0 {
             let wide = widened(&current.cam, self.cfg.coarse_field);
             let render = self.render(&wide)?;
-            match colour {
-                Some(colour) => self.colour_correspondences_in(&render, gray, colour, &wide, kind),
-                None => self.correspondences_in(&render, gray, &wide, kind),
-            }
+            self.correspondences_with(&render, gray, colour, &wide, kind)
         } else {
             self.correspondences_in(&current.render, gray, &current.cam, kind)
         };
