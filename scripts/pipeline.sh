@@ -31,7 +31,7 @@ done
 run="${run:-runs/$scene}"
 
 if [ "$scene" = procedural ]; then
-  : "${SCENE_WIDTH:=160}" "${SCENE_HEIGHT:=120}" "${SCENE_FRAMES:=100}"
+  : "${SCENE_WIDTH:=160}" "${SCENE_HEIGHT:=120}" "${SCENE_FRAMES:=100}" "${SCENE_SEED:=0}"
   # Fit: 1500 steps, 20k Gaussians, the smallest fit measured to reach 27 dB (colour-corrected)
   # and 2 cm median depth error on the held-out sequence (BENCHMARKS.md, "synth fit"); init
   # points as synth fit's own (half the budget).
@@ -98,7 +98,7 @@ stage() {
 if [ "$scene" = procedural ]; then
   scene_dir="$run/scene"
   stage make-scene "$scene_dir" "$bin/synth" make-scene --out "$scene_dir" \
-    --width "$SCENE_WIDTH" --height "$SCENE_HEIGHT" --frames "$SCENE_FRAMES"
+    --width "$SCENE_WIDTH" --height "$SCENE_HEIGHT" --frames "$SCENE_FRAMES" --seed "$SCENE_SEED"
   scene_args=(--scene "$scene_dir")
 else
   # Cambridge images are resized to this height (DSAC*/ACE/RAP: 480); 7-Scenes ignores it.

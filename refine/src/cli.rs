@@ -76,6 +76,11 @@ pub struct Args {
     /// (R-G, R+G-2B).
     #[arg(long)]
     pub coarse_luma_only: bool,
+    /// With a value > 0, a refined pose stands only if a fine pass into it or from it moved
+    /// less than this (cm), i.e. it is a fixed point of the loop; otherwise the initial pose is
+    /// kept. For initial poses already within a few cm (1.5 measured); 0 (default) is off.
+    #[arg(long, default_value_t = RefineConfig::default().fixed_point_cm)]
+    pub fixed_point_cm: f64,
     /// Most render-match-solve passes (matcher mode).
     #[arg(long, default_value_t = RefineConfig::default().passes)]
     pub passes: usize,
@@ -201,6 +206,7 @@ pub fn run(args: &Args) -> Result<()> {
         coarse: (!args.no_coarse).then_some(args.coarse),
         coarse_min_inliers: args.coarse_min_inliers,
         coarse_colour: !args.coarse_luma_only,
+        fixed_point_cm: args.fixed_point_cm,
         max_shift_cm: args.max_shift_cm,
         max_shift_deg: args.max_shift_deg,
         pnp: crate::pnp::PnpConfig { min_inliers: args.min_inliers, seed: args.seed, ..Default::default() },

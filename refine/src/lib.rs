@@ -12,7 +12,10 @@
 //!   (wide baseline: a start a metre and 20 degrees off can still match, where RAP uses
 //!   MASt3R); a SIFT pose with fewer inliers than a fine one needs stands only once a later
 //!   LK pass confirms it. The true pose is a fixed point of this loop whatever the rendered depth's error (a
-//!   render at the true pose matches the query with zero flow), so passes shrink the error.
+//!   render at the true pose matches the query with zero flow), so passes shrink the error;
+//!   optionally ([`RefineConfig::fixed_point_cm`]) a refined pose stands only if it is one,
+//!   since where the model is wrong the render comparison can accept a pose that the next pass
+//!   walks away from.
 //! - [`Mode::Photometric`]: Adam steps on a twist of the pose that lower a gain-compensated L2
 //!   render-vs-query difference, through the splat backward pass ([`photometric`]).
 //!
@@ -26,6 +29,7 @@ pub mod image;
 pub mod matcher;
 pub mod photometric;
 pub mod pnp;
+pub mod query;
 pub mod synthetic;
 
 use std::time::Instant;
@@ -40,9 +44,10 @@ use splat::render::{GpuScene, RenderOptions, Renderer};
 use synth::poses::pose_error;
 
 use crate::image::Gray;
-use crate::matcher::{match_images, Match, MatcherConfig, MatcherKind};
+use crate::matcher::{match_images, match_sift_to, sift_features, Match, MatcherConfig, MatcherKind};
 use crate::photometric::{Photometric, PhotometricConfig};
 use crate::pnp::PnpConfig;
+use crate::query::Query;
 
 /// How poses are refined.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
@@ -85,6 +90,17 @@ pub struct RefineConfig {
     /// poses of three seeds it refined 39, 47 and 45 of 100 where luma alone refined 24, 23 and
     /// 21, none worse, at about twice the time per query; BENCHMARKS.md, "refine", session 7).
     pub coarse_colour: bool,
+    /// With a value > 0, a refined pose stands only if it is (nearly) a fixed point of the fine
+    /// pass: the fine pass into it, or a fine solve from it, moved it less than this (cm);
+    /// otherwise the initial pose is kept ([`is_fixed_point`]). The true pose is one; where the
+    /// model is wrong, the render comparison can accept a pose that the next pass walks away
+    /// from. Default 0 (off): on the procedural scene, 1.5 cm kept the two GT + 5 cm starts that
+    /// otherwise end 11-15 cm off at 5 cm, but from the network's poses (starts ~1 m off) it
+    /// also returned the partly corrected ones (e.g. 53 -> 11 cm) and those still converging
+    /// after the last pass to their starts: medians 77.0 / 11.5 / 17.5 cm became 85.6 / 53.9 /
+    /// 44.4 cm over the three seeds (BENCHMARKS.md, "refine", session 8). Turn it on where the
+    /// initial poses are already within a few centimetres.
+    pub fixed_point_cm: f64,
     pub pnp: PnpConfig,
     pub photometric: PhotometricConfig,
     /// Rendered alpha above which a render pixel may be lifted to 3D (default 0.95: the expected
@@ -115,6 +131,7 @@ impl Default for RefineConfig {
             coarse_field: 2.0,
             coarse_min_inliers: 6,
             coarse_colour: true,
+            fixed_point_cm: 0.0,
             pnp: PnpConfig::default(),
             photometric: PhotometricConfig::default(),
             min_alpha: 0.95,
@@ -236,8 +253,8 @@ pub fn widened(cam: &Camera, field: f64) -> Camera {
 enum PassFailure {
     /// No pose: too few correspondences or inliers, or PnP failed.
     NoPose(String),
-    /// A pose whose render lines up worse with the query than the current one.
-    NotBetter(String),
+    /// A pose whose render lines up worse with the query than the current one, `step_cm` away.
+    NotBetter { why: String, step_cm: f64 },
 }
 
 /// A pose estimate with its render and how well that render lines up with the query.
@@ -289,24 +306,41 @@ impl Refiner {
         render.zncc(query, &mask)
     }
 
-    /// Matches the render `out` (made at `cam`) to `query` with `kind` and lifts the render side
-    /// to 3D.
+    /// Matches the render `out` (made at `cam`) to the grey `query` with `kind` and lifts the
+    /// render side to 3D.
     pub fn correspondences_in(&self, out: &RenderOutput, query: &Gray, cam: &Camera, kind: MatcherKind) -> Correspondences {
-        self.correspondences_with(out, query, None, cam, kind)
+        let mask = liftable_mask(out, self.cfg.min_alpha, self.cfg.max_depth_jump);
+        let cfg = MatcherConfig { kind, ..self.cfg.matcher.clone() };
+        let matches = match_images(&Gray::from_rgb_f32(out.width as usize, out.height as usize, &out.rgb), query, Some(&mask), &cfg);
+        lifted(out, cam, &matches)
     }
 
-    /// [`Refiner::correspondences_in`], and with `query_colour` (the query's
-    /// [`Gray::opponent_f32`] planes) also on the two opponent-colour planes, their matches added
-    /// where the query point is not within [`DUPLICATE_MATCH_PX`] of one already found (a
-    /// feature seen in two planes must not count twice towards the inlier floor).
-    pub fn correspondences_with(&self, out: &RenderOutput, query: &Gray, query_colour: Option<&[Gray; 2]>, cam: &Camera, kind: MatcherKind) -> Correspondences {
+    /// [`Refiner::correspondences_in`] against a [`Query`] (SIFT features made once per query),
+    /// and with `colour` (where the query has its opponent-colour planes) also on those two
+    /// planes, their matches added where the query point is not within [`DUPLICATE_MATCH_PX`] of
+    /// one already found (a feature seen in two planes must not count twice towards the inlier
+    /// floor).
+    pub fn correspondences_with(&self, out: &RenderOutput, query: &Query, colour: bool, cam: &Camera, kind: MatcherKind) -> Correspondences {
         let mask = liftable_mask(out, self.cfg.min_alpha, self.cfg.max_depth_jump);
         let (w, h) = (out.width as usize, out.height as usize);
         let cfg = MatcherConfig { kind, ..self.cfg.matcher.clone() };
-        let mut matches = match_images(&Gray::from_rgb_f32(w, h, &out.rgb), query, Some(&mask), &cfg);
-        if let Some(query_colour) = query_colour {
-            for (render_plane, query_plane) in Gray::opponent_f32(w, h, &out.rgb).iter().zip(query_colour) {
-                merge_matches(&mut matches, match_images(render_plane, query_plane, Some(&mask), &cfg));
+        let render_gray = Gray::from_rgb_f32(w, h, &out.rgb);
+        let render_colour = (colour && query.colour.is_some()).then(|| Gray::opponent_f32(w, h, &out.rgb));
+        let render_planes = std::iter::once(&render_gray).chain(render_colour.iter().flatten());
+        let mut matches = vec![];
+        for (i, render_plane) in render_planes.enumerate() {
+            let query_plane = query.plane(i).expect("a render plane has its query plane");
+            let found = match kind {
+                MatcherKind::Sift if query.sift_contrast() == cfg.sift_contrast => {
+                    match_sift_to(render_plane, query.sift(i).expect("the plane exists"), Some(&mask), &cfg)
+                }
+                MatcherKind::Sift => match_sift_to(render_plane, &sift_features(query_plane, cfg.sift_contrast), Some(&mask), &cfg),
+                _ => match_images(render_plane, query_plane, Some(&mask), &cfg),
+            };
+            if i == 0 {
+                matches = found;
+            } else {
+                merge_matches(&mut matches, found);
             }
         }
         lifted(out, cam, &matches)
@@ -346,15 +380,23 @@ impl Refiner {
     /// -> 10.9 cm from a 22 dB model), and the render comparison catches most of those. A pass
     /// falls back to [`RefineConfig::coarse`] where `matcher.kind` finds no pose.
     fn refine_matcher(&mut self, query: &::image::RgbImage, init: &Camera) -> Result<Outcome> {
-        let gray = Gray::from_rgb8(query);
-        let colour = self.cfg.coarse_colour.then(|| Gray::opponent_rgb8(query));
-        let mut current = Aligned::at(self, *init, &gray)?;
-        let mut passes = vec![];
+        let query = Query::new(query, self.cfg.coarse_colour, self.cfg.matcher.sift_contrast);
+        let mut current = Aligned::at(self, *init, &query.gray)?;
+        // How well the last confirmed pose (at first the initial one) lines up with the query.
+        let mut confirmed_score = current.score;
+        let mut passes: Vec<PassReport> = vec![];
+        // Fine solves not taken: (passes taken before, step in cm), evidence for [`is_fixed_point`].
+        let mut rejected_fine: Vec<(usize, f64)> = vec![];
         // The pose after each taken pass.
         let mut poses: Vec<DMat4> = vec![];
         let mut note = None;
         for pass in 0..self.cfg.passes.max(1) {
             let fine = self.cfg.matcher.kind;
+            // A coarse pose awaiting confirmation is a start to match from, not a pose to beat: a
+            // fine pose from it need only line up better than the last confirmed one (seen on the
+            // procedural scene: LK poses with 20-37 inliers from 8-15-inlier SIFT poses scored a
+            // ZNCC 0.001-0.04 below the SIFT pose's and were dropped, and the initial pose kept).
+            let awaiting = passes.last().is_some_and(|p| !confirms(p, fine, self.cfg.pnp.min_inliers));
             // The fine matcher first; the coarse one where it finds no pose (a start beyond its
             // reach), or on the first pass also where its pose is no better.
             let kinds: Vec<MatcherKind> = match self.cfg.coarse {
@@ -365,7 +407,8 @@ impl Refiner {
             let mut taken = None;
             for kind in kinds {
                 let coarse = Some(kind) == self.cfg.coarse && kind != fine;
-                match self.try_pass(&current, &gray, colour.as_ref(), kind, coarse, pass)? {
+                let baseline = if awaiting && !coarse { confirmed_score } else { current.score };
+                match self.try_pass(&current, baseline, &query, kind, coarse, pass)? {
                     Ok(step) => {
                         taken = Some(step);
                         break;
@@ -373,8 +416,11 @@ impl Refiner {
                     Err(PassFailure::NoPose(why)) => failures.push(format!("{kind:?}: {why}").to_lowercase()),
                     // After the first pass a fine pose no better than the current one means
                     // converged: the coarse matcher cannot do better.
-                    Err(PassFailure::NotBetter(why)) => {
+                    Err(PassFailure::NotBetter { why, step_cm }) => {
                         failures.push(format!("{kind:?}: {why}").to_lowercase());
+                        if !coarse {
+                            rejected_fine.push((passes.len(), step_cm));
+                        }
                         if pass > 0 {
                             break;
                         }
@@ -387,6 +433,9 @@ impl Refiner {
                 break;
             };
             let converged = report.step_cm < self.cfg.converge_cm && report.step_deg < self.cfg.converge_deg;
+            if confirms(&report, self.cfg.matcher.kind, self.cfg.pnp.min_inliers) {
+                confirmed_score = next.score;
+            }
             passes.push(report);
             poses.push(next.cam.c2w);
             current = next;
@@ -413,20 +462,33 @@ impl Refiner {
             passes.truncate(confirmed);
             poses.truncate(confirmed);
         }
+        let fine = self.cfg.matcher.kind;
+        if !is_fixed_point(&passes, &rejected_fine, fine, self.cfg.fixed_point_cm) {
+            note = Some(format!(
+                "kept the initial pose: pass {}'s pose is not a fixed point of the {fine:?} pass (no {fine:?} step into or from it under {} cm{})",
+                passes.len(),
+                self.cfg.fixed_point_cm,
+                note.map(|n| format!("; {n}")).unwrap_or_default()
+            ));
+            passes.clear();
+            poses.clear();
+        }
         let c2w = poses.last().copied().unwrap_or(init.c2w);
         Ok(Outcome { c2w, kept_initial: passes.is_empty(), note, passes, losses: vec![], seconds: 0.0 })
     }
 
     /// One render-match-solve pass from `current` with `kind` (`coarse`: against a render of a
     /// wider field, [`widened`], with the coarse inlier floor): the new pose and its report, or
-    /// why it was not taken (PnP failed, or its render lines up worse with the query).
-    fn try_pass(&mut self, current: &Aligned, gray: &Gray, colour: Option<&[Gray; 2]>, kind: MatcherKind, coarse: bool, pass: usize) -> Result<std::result::Result<(Aligned, PassReport), PassFailure>> {
+    /// why it was not taken (PnP failed, or its render's alignment score is not above `baseline`).
+    fn try_pass(&mut self, current: &Aligned, baseline: f64, query: &Query, kind: MatcherKind, coarse: bool, pass: usize) -> Result<std::result::Result<(Aligned, PassReport), PassFailure>> {
         let c = if coarse && self.cfg.coarse_field > 1.0 {
             let wide = widened(&current.cam, self.cfg.coarse_field);
             let render = self.render(&wide)?;
-            self.correspondences_with(&render, gray, colour, &wide, kind)
+            self.correspondences_with(&render, query, true, &wide, kind)
+        } else if coarse {
+            self.correspondences_with(&current.render, query, true, &current.cam, kind)
         } else {
-            self.correspondences_in(&current.render, gray, &current.cam, kind)
+            self.correspondences_in(&current.render, &query.gray, &current.cam, kind)
         };
         let min_inliers = if coarse { self.cfg.coarse_min_inliers } else { self.cfg.pnp.min_inliers };
         let pnp_cfg = PnpConfig { seed: self.cfg.pnp.seed.wrapping_add(pass as u64), min_inliers, ..self.cfg.pnp.clone() };
@@ -434,17 +496,18 @@ impl Refiner {
             Ok(sol) => sol,
             Err(e) => return Ok(Err(PassFailure::NoPose(e.to_string()))),
         };
-        let candidate = Aligned::at(self, Camera { c2w: sol.c2w, ..current.cam }, gray)?;
+        let candidate = Aligned::at(self, Camera { c2w: sol.c2w, ..current.cam }, &query.gray)?;
         // NaN (no opaque pixel) never passes this test.
-        if !(candidate.score > current.score || current.score.is_nan() && candidate.score.is_finite()) {
-            return Ok(Err(PassFailure::NotBetter(format!(
-                "its pose ({} inliers) lines up worse with the query (render ZNCC {:.3} vs {:.3})",
+        let (step_cm, step_deg) = pose_error(&sol.c2w, &current.cam.c2w);
+        if !(candidate.score > baseline || baseline.is_nan() && candidate.score.is_finite()) {
+            let why = format!(
+                "its pose ({} inliers, {step_cm:.2} cm / {step_deg:.2} deg away) lines up worse with the query (render ZNCC {:.3} vs {:.3})",
                 sol.inliers.len(),
                 candidate.score,
-                current.score
-            ))));
+                baseline
+            );
+            return Ok(Err(PassFailure::NotBetter { why, step_cm }));
         }
-        let (step_cm, step_deg) = pose_error(&sol.c2w, &current.cam.c2w);
         let report = PassReport { matches: c.world.len(), inliers: sol.inliers.len(), rmse_px: sol.rmse_px, step_cm, step_deg, matcher: kind };
         Ok(Ok((candidate, report)))
     }
@@ -469,7 +532,27 @@ impl Refiner {
 /// How many of `passes` stand: up to the last one made by the `fine` matcher or with at least
 /// `min_inliers` inliers (a later coarse pose with fewer is only an unconfirmed start).
 pub fn confirmed_passes(passes: &[PassReport], fine: MatcherKind, min_inliers: usize) -> usize {
-    passes.iter().rposition(|p| p.matcher == fine || p.inliers >= min_inliers).map_or(0, |i| i + 1)
+    passes.iter().rposition(|p| confirms(p, fine, min_inliers)).map_or(0, |i| i + 1)
+}
+
+/// Whether the pose after `passes` (the initial one where there are none) is (nearly) a fixed
+/// point of the `fine` matcher's pass: the last pass, if fine, moved less than `max_cm` into it,
+/// or a fine solve from it that was not taken did (`rejected_from`: the number of passes taken
+/// before each such solve, and its step in cm). `max_cm <= 0` accepts every pose.
+pub fn is_fixed_point(passes: &[PassReport], rejected_from: &[(usize, f64)], fine: MatcherKind, max_cm: f64) -> bool {
+    let k = passes.len();
+    if k == 0 || max_cm <= 0.0 {
+        return true;
+    }
+    let into = passes.last().filter(|p| p.matcher == fine).map(|p| p.step_cm);
+    let from = rejected_from.iter().filter(|(j, _)| *j == k).map(|(_, step)| *step);
+    into.into_iter().chain(from).any(|step| step < max_cm)
+}
+
+/// Whether `pass`'s pose stands on its own: made by the `fine` matcher, or with at least
+/// `min_inliers` inliers.
+fn confirms(pass: &PassReport, fine: MatcherKind, min_inliers: usize) -> bool {
+    pass.matcher == fine || pass.inliers >= min_inliers
 }
 
 /// `c2w` with its rotation block re-orthonormalised (poses read from files carry rounding).
@@ -496,6 +579,26 @@ mod tests {
         assert_eq!(n(&[pass(Sift, 25)]), 1);
         assert_eq!(n(&[pass(Lk, 30), pass(Sift, 7)]), 1);
         assert_eq!(n(&[pass(Sift, 7), pass(Lk, 30), pass(Sift, 6)]), 2);
+    }
+
+    #[test]
+    fn a_pose_stands_only_as_a_fixed_point_of_the_fine_pass() {
+        use MatcherKind::{Lk, Sift};
+        let step = |matcher, cm| PassReport { step_cm: cm, ..pass(matcher, 30) };
+        let fixed = |passes: &[PassReport], rejected: &[(usize, f64)]| is_fixed_point(passes, rejected, Lk, 1.5);
+        // The initial pose needs no check; a check of 0 cm accepts everything.
+        assert!(fixed(&[], &[]));
+        assert!(is_fixed_point(&[step(Lk, 9.0)], &[], Lk, 0.0));
+        // The last LK pass moved 0.2 cm into the pose: converged.
+        assert!(fixed(&[step(Sift, 40.0), step(Lk, 0.2)], &[]));
+        // It moved 4 cm and the next LK solve from it (after 2 passes) wanted 3.8 cm more: not.
+        assert!(!fixed(&[step(Sift, 40.0), step(Lk, 4.0)], &[(2, 3.8)]));
+        // ... but one that stayed within 0.6 cm of it confirms it.
+        assert!(fixed(&[step(Sift, 40.0), step(Lk, 4.0)], &[(2, 0.6)]));
+        // A rejected solve from an earlier pose is no evidence about this one.
+        assert!(!fixed(&[step(Lk, 4.0), step(Lk, 3.0)], &[(1, 0.1)]));
+        // A SIFT pose (self-confirmed, 30 inliers) with no LK step from it: not shown converged.
+        assert!(!fixed(&[step(Sift, 0.1)], &[]));
     }
 
     #[test]

@@ -322,8 +322,11 @@ pub fn match_brief(render: &Gray, query: &Gray, points: &[[f32; 2]], cfg: &Match
         .collect()
 }
 
+/// SIFT keypoints and descriptors of one image.
+pub type SiftFeatures = kornia_imgproc::features::SiftFeatures;
+
 /// SIFT features of a `[0, 1]` grey image (kornia's SIFT takes OpenCV's 0..255 range).
-fn sift_features(img: &Gray, contrast: f64) -> kornia_imgproc::features::SiftFeatures {
+pub fn sift_features(img: &Gray, contrast: f64) -> SiftFeatures {
     use kornia_imgproc::features::{sift_detect_and_compute, FirstOctave, SiftConfig, SiftWorkspace};
     let scaled: Vec<f32> = img.data.iter().map(|v| v * 255.0).collect();
     // Every octave down to the smallest image SIFT can take (usize::MAX: no cap).
@@ -335,6 +338,12 @@ fn sift_features(img: &Gray, contrast: f64) -> kornia_imgproc::features::SiftFea
 /// neighbours that pass the ratio test. Keypoint `(x, y)` is OpenCV's, pixel centre at integer
 /// coordinates, so `+0.5` gives K coordinates.
 pub fn match_sift(render: &Gray, query: &Gray, mask: Option<&[bool]>, cfg: &MatcherConfig) -> Vec<Match> {
+    match_sift_to(render, &sift_features(query, cfg.sift_contrast), mask, cfg)
+}
+
+/// [`match_sift`] against the query's features `fq` (`sift_features(query, cfg.sift_contrast)`),
+/// computed once for every render the query is matched to.
+pub fn match_sift_to(render: &Gray, fq: &SiftFeatures, mask: Option<&[bool]>, cfg: &MatcherConfig) -> Vec<Match> {
     use kornia_imgproc::features::{sift_match_descriptors, DESCR_LEN};
     let mut fr = sift_features(render, cfg.sift_contrast);
     if let Some(mask) = mask {
@@ -346,7 +355,6 @@ pub fn match_sift(render: &Gray, query: &Gray, mask: Option<&[bool]>, cfg: &Matc
         fr.descriptors = keep.iter().flat_map(|&i| fr.descriptors[i * DESCR_LEN..(i + 1) * DESCR_LEN].to_vec()).collect();
         fr.keypoints = keep.iter().map(|&i| fr.keypoints[i]).collect();
     }
-    let fq = sift_features(query, cfg.sift_contrast);
     if fr.is_empty() || fq.is_empty() {
         return vec![];
     }

@@ -49,6 +49,9 @@ pub const DEFAULT_JITTER: f32 = 0.4;
 pub const DEFAULT_ROT_AUG_DEG: f64 = 0.0;
 /// Share of training items turned by the rotation augmentation (the rest stay as recorded).
 pub const DEFAULT_ROT_AUG_PROB: f64 = 0.5;
+/// Stochastic-depth rate of the Swin-V2 backbone's last block (timm `drop_path_rate`, rising
+/// linearly from 0 at the first block); 0 (off) by default.
+pub const DEFAULT_DROP_PATH: f64 = 0.0;
 /// `w_domain` of the total loss.
 pub const DEFAULT_DOMAIN_WEIGHT: f32 = 0.1;
 /// The cosine schedule ends at this fraction of the initial learning rate.
@@ -106,6 +109,18 @@ pub struct FitArgs {
     /// Use at most this many synthetic samples (0: all).
     #[arg(long, default_value_t = 0)]
     pub max_synthetic: usize,
+    /// Real samples beside each synthetic batch [default: the batch size, one real batch beside
+    /// every synthetic one as the paper]. Fewer cycle the real set fewer times per epoch; with
+    /// several workers it must be a multiple of their count (each takes an equal share).
+    #[arg(long)]
+    #[serde(default)]
+    pub real_per_step: Option<usize>,
+    /// Stochastic depth of the Swin-V2 backbone (timm `drop_path_rate`: the rate of the last
+    /// block, rising linearly from 0 at the first; residual branches dropped per sample in
+    /// training); 0 turns it off.
+    #[arg(long, default_value_t = DEFAULT_DROP_PATH)]
+    #[serde(default)]
+    pub drop_path: f64,
     /// Verify shard checksums before training.
     #[arg(long)]
     pub verify: bool,
@@ -182,11 +197,17 @@ pub fn run(args: &FitArgs) -> Result<()> {
     anyhow::ensure!(args.jitter.is_finite() && args.jitter >= 0.0, "--jitter {} must be a finite strength >= 0", args.jitter);
     anyhow::ensure!(args.rot_aug.is_finite() && (0.0..90.0).contains(&args.rot_aug), "--rot-aug {} must be an angle in [0, 90) degrees", args.rot_aug);
     anyhow::ensure!((0.0..=1.0).contains(&args.rot_aug_prob), "--rot-aug-prob {} must be a probability in [0, 1]", args.rot_aug_prob);
+    anyhow::ensure!(args.drop_path.is_finite() && (0.0..1.0).contains(&args.drop_path), "--drop-path {} must be a rate in [0, 1)", args.drop_path);
     let devices = args.backend.train_devices(&args.devices).map_err(anyhow::Error::msg)?;
+    if let Some(n) = args.real_per_step {
+        let k = devices.len().min(args.batch_size).max(1);
+        anyhow::ensure!(n >= 1 && n % k == 0, "--real-per-step {n} must be a positive multiple of the {k} training workers (each takes an equal share)");
+    }
     let device = devices[0].clone();
     let (real, synthetic, norm) = load_sets(args)?;
-    let net_config = NetConfig::new(args.variant, &args.backbone, real.grid, real.width, real.height)
+    let mut net_config = NetConfig::new(args.variant, &args.backbone, real.grid, real.width, real.height)
         .map_err(|e| anyhow::anyhow!("{}: {e}", args.shards.display()))?;
+    net_config.backbone.set_drop_path(args.drop_path).map_err(|e| anyhow::anyhow!("--drop-path: {e}"))?;
     let validation = validation_items(args, &net_config, &norm)?;
     let mut state = resume_or_init(args, &net_config, norm, &device)?;
     let steps_per_epoch = steps_per_epoch(&real, synthetic.as_ref(), args.batch_size);
@@ -224,7 +245,7 @@ pub fn run(args: &FitArgs) -> Result<()> {
 /// The settings a checkpoint must share with this run to be resumed.
 fn run_key(args: &FitArgs) -> String {
     format!(
-        "{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}",
+        "{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{:?}|{}",
         args.shards.display(),
         args.variant.as_str(),
         args.backbone,
@@ -238,7 +259,9 @@ fn run_key(args: &FitArgs) -> String {
         args.seed,
         args.jitter,
         args.rot_aug,
-        args.rot_aug_prob
+        args.rot_aug_prob,
+        args.real_per_step,
+        args.drop_path
     )
 }
 
@@ -375,7 +398,7 @@ fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<
         match synthetic {
             Some(s) => {
                 items.extend(chunk.iter().map(|&i| &s.items[i]));
-                for _ in 0..n_main {
+                for _ in 0..args.real_per_step.unwrap_or(n_main) {
                     if real_cursor == real_order.len() {
                         real_order.shuffle(&mut rng);
                         real_cursor = 0;
@@ -466,14 +489,27 @@ pub fn optimisation_step(state: &mut State, items: &[&Item], n_main: usize, devi
     });
     let mut accumulator = GradientsAccumulator::<GrlocNet>::new();
     let (mut value, mut first) = (0.0f32, None);
+    let mut other_weights = vec![];
     for r in results {
         let out = r?;
         value += out.value;
         accumulator.accumulate(&state.net, out.grads);
-        first.get_or_insert((out.logged, out.weights));
+        if first.is_none() {
+            first = Some((out.logged, out.weights));
+        } else {
+            other_weights.push(out.weights);
+        }
     }
     let (logged, weights) = first.expect("k >= 2 shards");
     state.meta.weights = weights;
+    // A term the first shard did not see (a domain absent from it) keeps another shard's weight.
+    for w in &other_weights {
+        for (slot, other) in state.meta.weights.weights.iter_mut().zip(w.weights) {
+            if slot.is_none() {
+                *slot = other;
+            }
+        }
+    }
     state.net = state.optim.step(lr, state.net.clone(), accumulator.grads());
     Ok((value, logged))
 }

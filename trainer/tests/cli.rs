@@ -107,6 +107,13 @@ fn bad_inputs_are_named_and_write_nothing() {
     assert!(!r.status.success());
     assert!(String::from_utf8_lossy(&r.stderr).contains("no-shards"), "{}", String::from_utf8_lossy(&r.stderr));
     assert!(!dir.join("o").join("checkpoint").exists());
+    // Settings refused before any data is read, each by its flag.
+    for (flag, value) in [("--real-per-step", "3"), ("--real-per-step", "0"), ("--drop-path", "1.5")] {
+        let r = trainer(&["fit", "--shards", &s(&missing), "--out", &s(&dir.join("o")), "--devices", "0,1", flag, value]);
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert!(!r.status.success() && err.contains(&format!("{flag} {value}")), "{flag} {value}: {err}");
+    }
+    assert!(!dir.join("o").exists());
     let r = trainer(&["eval", "--checkpoint", &s(&dir), "--scene", "x", "--out", &s(&dir.join("p.json"))]);
     assert!(!r.status.success());
     assert!(String::from_utf8_lossy(&r.stderr).contains("no trainer checkpoint"), "{}", String::from_utf8_lossy(&r.stderr));

@@ -4,7 +4,7 @@ use std::io::Write;
 
 use burn::tensor::{Device, Distribution, Tensor};
 use trainer::model::grloc::grad_reverse;
-use trainer::model::swin_v2::{relative_tables, WindowGeometry};
+use trainer::model::swin_v2::{drop_path, relative_tables, SwinV2Config, WindowGeometry};
 use trainer::model::{weights, NetConfig, Variant};
 
 fn host(t: Tensor<2>) -> Vec<f32> {
@@ -24,6 +24,32 @@ fn gradient_reversal_is_identity_forward_and_negates_the_gradient() {
     let expected: Vec<f32> = host(w.without_autodiff()).iter().map(|v| -lambda * v).collect();
     for (a, b) in g.iter().zip(&expected) {
         assert!((a - b).abs() < 1e-6, "{a} vs {b}");
+    }
+}
+
+/// Stochastic depth: whole samples dropped or scaled by 1 / (1 - rate) on an autodiff device
+/// (the gradient follows the same mask), the identity without one; timm's linear rule per block.
+#[test]
+fn drop_path_drops_whole_samples_in_training_only() {
+    let rate = 0.5;
+    let x = Tensor::<3>::ones([400, 3, 2], &Device::flex());
+    assert_eq!(drop_path(x.clone(), rate).into_data(), x.into_data(), "inference must be the identity");
+    let device = Device::flex().autodiff();
+    let x = Tensor::<3>::ones([400, 3, 2], &device).require_grad();
+    let y = drop_path(x.clone(), rate);
+    let values = y.clone().into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+    let grad = x.grad(&y.sum().backward()).unwrap().into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+    let mut kept = 0;
+    for (sample, g) in values.chunks(6).zip(grad.chunks(6)) {
+        let expect = if sample[0] == 0.0 { 0.0 } else { 2.0 };
+        kept += usize::from(expect > 0.0);
+        assert!(sample.iter().chain(g).all(|v| *v == expect), "a sample is dropped or kept whole: {sample:?}, grad {g:?}");
+    }
+    // Binomial(400, 0.5): 200 +- 10; 140..260 is six standard deviations.
+    assert!((140..=260).contains(&kept), "{kept} of 400 kept at rate 0.5");
+    let cfg = SwinV2Config { drop_path: 0.2, ..SwinV2Config::nano() };
+    for (i, want) in [0.0, 0.05, 0.1, 0.15, 0.2].into_iter().enumerate() {
+        assert!((cfg.block_drop_path(i) - want).abs() < 1e-12, "block {i}: {} vs {want}", cfg.block_drop_path(i));
     }
 }
 

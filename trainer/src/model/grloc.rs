@@ -84,6 +84,15 @@ impl BackboneConfig {
             Self::Vit(c) => c.stage_dims(),
         }
     }
+    /// Sets the stochastic-depth rate (Swin-V2 only: a ViT takes none, and says so).
+    pub fn set_drop_path(&mut self, rate: f64) -> Result<(), String> {
+        match self {
+            Self::Swin(c) => c.drop_path = rate,
+            Self::Vit(_) if rate > 0.0 => return Err(format!("stochastic depth ({rate}) is implemented for the Swin-V2 backbones, not the ViT")),
+            Self::Vit(_) => {}
+        }
+        Ok(())
+    }
     /// Input sides must be multiples of this.
     pub fn input_multiple(&self) -> usize {
         match self {

@@ -13,6 +13,7 @@
 use burn::module::{Module, Param};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::tensor::Distribution;
 use burn::tensor::activation::{gelu, relu, sigmoid, softmax};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
@@ -39,25 +40,34 @@ pub struct SwinV2Config {
     pub window_size: usize,
     pub patch_size: usize,
     pub mlp_ratio: usize,
+    /// Stochastic-depth rate of the last block (timm `drop_path_rate`; block `i` of `n` gets
+    /// `rate * i / (n - 1)`, timm's linear rule); 0 is off. Inert outside training.
+    #[serde(default)]
+    pub drop_path: f64,
 }
 
 impl SwinV2Config {
     /// CPU-sized: 1.5M parameters per branch (most of them in the last stage); a batch-8
     /// training step of the two-branch network at 128x96 takes ~1.5 s on 2 cores (BENCHMARKS.md).
     pub fn nano() -> Self {
-        Self { embed_dim: 32, depths: vec![1, 1, 2, 1], num_heads: vec![1, 2, 4, 8], window_size: 8, patch_size: 4, mlp_ratio: 4 }
+        Self { embed_dim: 32, depths: vec![1, 1, 2, 1], num_heads: vec![1, 2, 4, 8], window_size: 8, patch_size: 4, mlp_ratio: 4, drop_path: 0.0 }
     }
     /// timm `swinv2_tiny_window8_256`.
     pub fn tiny() -> Self {
-        Self { embed_dim: 96, depths: vec![2, 2, 6, 2], num_heads: vec![3, 6, 12, 24], window_size: 8, patch_size: 4, mlp_ratio: 4 }
+        Self { embed_dim: 96, depths: vec![2, 2, 6, 2], num_heads: vec![3, 6, 12, 24], window_size: 8, patch_size: 4, mlp_ratio: 4, drop_path: 0.0 }
     }
     /// timm `swinv2_base_window8_256`.
     pub fn base() -> Self {
-        Self { embed_dim: 128, depths: vec![2, 2, 18, 2], num_heads: vec![4, 8, 16, 32], window_size: 8, patch_size: 4, mlp_ratio: 4 }
+        Self { embed_dim: 128, depths: vec![2, 2, 18, 2], num_heads: vec![4, 8, 16, 32], window_size: 8, patch_size: 4, mlp_ratio: 4, drop_path: 0.0 }
     }
     /// timm `swinv2_large_window12_192` (the paper's backbone).
     pub fn large() -> Self {
-        Self { embed_dim: 192, depths: vec![2, 2, 18, 2], num_heads: vec![6, 12, 24, 48], window_size: 12, patch_size: 4, mlp_ratio: 4 }
+        Self { embed_dim: 192, depths: vec![2, 2, 18, 2], num_heads: vec![6, 12, 24, 48], window_size: 12, patch_size: 4, mlp_ratio: 4, drop_path: 0.0 }
+    }
+    /// Stochastic-depth rate of block `index` (counted over all stages), timm's linear rule.
+    pub fn block_drop_path(&self, index: usize) -> f64 {
+        let n: usize = self.depths.iter().sum();
+        if n <= 1 { self.drop_path } else { self.drop_path * index as f64 / (n - 1) as f64 }
     }
     /// Channels of each stage's output.
     pub fn stage_dims(&self) -> Vec<usize> {
@@ -78,7 +88,10 @@ impl SwinV2Config {
                     norm: LayerNormConfig::new(dim).init(device),
                 }),
                 blocks: (0..self.depths[i])
-                    .map(|j| Block::new(dim, self.num_heads[i], j % 2 == 1, self.mlp_ratio, device))
+                    .map(|j| {
+                        let index = self.depths[..i].iter().sum::<usize>() + j;
+                        Block::new(dim, self.num_heads[i], j % 2 == 1, self.mlp_ratio, self.block_drop_path(index), device)
+                    })
                     .collect(),
             })
             .collect();
@@ -140,6 +153,8 @@ pub struct Block {
     pub mlp: Mlp,
     pub norm2: LayerNorm,
     shifted: bool,
+    /// Stochastic-depth rate of both residual branches.
+    drop_path: f64,
 }
 
 #[derive(Module, Debug)]
@@ -208,7 +223,7 @@ impl PatchMerging {
 }
 
 impl Block {
-    fn new(dim: usize, num_heads: usize, shifted: bool, mlp_ratio: usize, device: &Device) -> Self {
+    fn new(dim: usize, num_heads: usize, shifted: bool, mlp_ratio: usize, drop_path: f64, device: &Device) -> Self {
         let attn = WindowAttention {
             qkv: LinearConfig::new(dim, 3 * dim).with_bias(false).init(device),
             q_bias: Param::from_tensor(Tensor::zeros([dim], device)),
@@ -230,6 +245,7 @@ impl Block {
             },
             norm2: LayerNormConfig::new(dim).init(device),
             shifted,
+            drop_path,
         }
     }
 
@@ -239,10 +255,23 @@ impl Block {
         let windows = g.partition(x_bnc.clone(), shift);
         let attended = self.attn.forward(windows, g.window, b, mask);
         let y = g.reverse(attended, shift, b, c);
-        let x = x_bnc + self.norm1.forward(y);
+        let x = x_bnc + drop_path(self.norm1.forward(y), self.drop_path);
         let m = self.mlp.fc2.forward(gelu(self.mlp.fc1.forward(x.clone())));
-        x + self.norm2.forward(m)
+        x + drop_path(self.norm2.forward(m), self.drop_path)
     }
+}
+
+/// Stochastic depth (Huang et al. 2016; timm `drop_path`): in training (an autodiff device),
+/// each sample's residual branch `branch_bnc` is zeroed with probability `rate` and otherwise
+/// scaled by `1 / (1 - rate)`, so its expectation is unchanged; the identity at inference.
+pub fn drop_path(branch_bnc: Tensor<3>, rate: f64) -> Tensor<3> {
+    if rate <= 0.0 || !branch_bnc.device().is_autodiff() {
+        return branch_bnc;
+    }
+    let [b, _, _] = branch_bnc.dims();
+    let keep = 1.0 - rate;
+    let mask_b11 = Tensor::<3>::random([b, 1, 1], Distribution::Bernoulli(keep), &branch_bnc.device());
+    branch_bnc * mask_b11.div_scalar(keep)
 }
 
 impl WindowAttention {
