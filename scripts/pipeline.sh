@@ -2,6 +2,7 @@
 # The whole GRLoc pipeline into one run folder; rerunning reuses every stage that finished.
 #
 #   scripts/pipeline.sh                          # built-in procedural scene, CPU-sized (~35 min on 2 cores)
+#   SCENE_SEED=1 scripts/pipeline.sh --run runs/room1     # another procedural room
 #   scripts/pipeline.sh --scene chess --data-root data      # a 7-Scenes scene on disk
 #   scripts/pipeline.sh --scene KingsCollege --data-root data   # a Cambridge scene on disk
 #
@@ -24,7 +25,7 @@ while [ $# -gt 0 ]; do
     --scene) scene="$2"; shift 2 ;;
     --data-root) data_root="$2"; shift 2 ;;
     --run) run="$2"; shift 2 ;;
-    -h|--help) sed -n '2,16p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
     *) echo "pipeline: unknown argument $1 (see --help)" >&2; exit 2 ;;
   esac
 done
