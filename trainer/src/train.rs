@@ -242,10 +242,11 @@ pub fn run(args: &FitArgs) -> Result<()> {
     Ok(())
 }
 
-/// The settings a checkpoint must share with this run to be resumed.
+/// The settings a checkpoint must share with this run to be resumed. Settings added later
+/// append to it only when set, so checkpoints written before them still resume.
 fn run_key(args: &FitArgs) -> String {
-    format!(
-        "{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{:?}|{}",
+    let mut key = format!(
+        "{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}",
         args.shards.display(),
         args.variant.as_str(),
         args.backbone,
@@ -259,10 +260,15 @@ fn run_key(args: &FitArgs) -> String {
         args.seed,
         args.jitter,
         args.rot_aug,
-        args.rot_aug_prob,
-        args.real_per_step,
-        args.drop_path
-    )
+        args.rot_aug_prob
+    );
+    if let Some(n) = args.real_per_step {
+        key.push_str(&format!("|real-per-step {n}"));
+    }
+    if args.drop_path != DEFAULT_DROP_PATH {
+        key.push_str(&format!("|drop-path {}", args.drop_path));
+    }
+    key
 }
 
 fn load_sets(args: &FitArgs) -> Result<(Set, Option<Set>, SceneNorm)> {
