@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The whole GRLoc pipeline into one run folder; rerunning reuses every stage that finished.
 #
-#   scripts/pipeline.sh                          # built-in procedural scene, CPU-sized (~35 min on 2 cores)
+#   scripts/pipeline.sh                          # built-in procedural scene, CPU-sized (~45 min on 2 cores)
 #   SCENE_SEED=1 scripts/pipeline.sh --run runs/room1     # another procedural room
 #   scripts/pipeline.sh --scene chess --data-root data      # a 7-Scenes scene on disk
 #   scripts/pipeline.sh --scene KingsCollege --data-root data   # a Cambridge scene on disk
@@ -33,10 +33,12 @@ run="${run:-runs/$scene}"
 
 if [ "$scene" = procedural ]; then
   : "${SCENE_WIDTH:=160}" "${SCENE_HEIGHT:=120}" "${SCENE_FRAMES:=100}" "${SCENE_SEED:=0}"
-  # Fit: 1500 steps, 20k Gaussians, the smallest fit measured to reach 27 dB (colour-corrected)
-  # and 2 cm median depth error on the held-out sequence (BENCHMARKS.md, "synth fit"); init
-  # points as synth fit's own (half the budget).
-  : "${FIT_ITERS:=1500}" "${FIT_CAP_MAX:=20000}"
+  # Fit: 1500 steps, 40k Gaussians (27.95 dB colour-corrected, 1.36 cm median depth error on
+  # the held-out sequence; 20k reached 27.17 dB / 1.82 cm: BENCHMARKS.md, "synth fit"). The
+  # larger model is what lets refine correct the network's poses (BENCHMARKS.md, "refine",
+  # session 9: 20k gave 1.3x, 40k 11x from the same poses). Init points as synth fit's own
+  # (half the budget).
+  : "${FIT_ITERS:=1500}" "${FIT_CAP_MAX:=40000}"
   : "${FIT_INIT_POINTS:=$((FIT_CAP_MAX / 2))}"
   : "${RENDER_VIEWS:=1600}" "${RENDER_WIDTH:=128}" "${RENDER_HEIGHT:=96}"
   : "${TRAIN_EPOCHS:=2}" "${TRAIN_BATCH:=4}" "${TRAIN_MAX_SYNTHETIC:=0}" "${TRAIN_BACKBONE:=nano}"
