@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The whole GRLoc pipeline into one run folder; rerunning reuses every stage that finished.
 #
-#   scripts/pipeline.sh                          # built-in procedural scene, CPU-sized (~45 min on 2 cores)
+#   scripts/pipeline.sh                          # built-in procedural scene, CPU-sized (~65 min on 2 cores)
 #   SCENE_SEED=1 scripts/pipeline.sh --run runs/room1     # another procedural room
 #   scripts/pipeline.sh --scene chess --data-root data      # a 7-Scenes scene on disk
 #   scripts/pipeline.sh --scene KingsCollege --data-root data   # a Cambridge scene on disk

@@ -39,11 +39,17 @@ pub struct AblateArgs {
     /// Only these rows (labels as in the table, comma-separated); default all.
     #[arg(long, value_delimiter = ',')]
     pub only: Vec<String>,
+    /// Train every row once per seed (comma-separated), each into `ROW/seed-S`, and add the
+    /// mean over the seeds; empty: `--seed` alone, into `ROW`.
+    #[arg(long, value_delimiter = ',')]
+    pub seeds: Vec<u64>,
 }
 
-#[derive(Serialize)]
+#[derive(Clone, Debug, Serialize)]
 struct Row {
     label: String,
+    /// `None` for a single-seed table (the row trained with `--seed`).
+    seed: Option<u64>,
     variant: String,
     backbone: String,
     no_da: bool,
@@ -58,45 +64,162 @@ fn slug(label: &str) -> String {
 }
 
 pub fn run(args: &AblateArgs) -> Result<()> {
+    let seeds: Vec<Option<u64>> = if args.seeds.is_empty() { vec![None] } else { args.seeds.iter().map(|&s| Some(s)).collect() };
     let mut results = Vec::new();
     for (label, variant, backbone, no_da) in rows(&args.fit.backbone) {
         if !args.only.is_empty() && !args.only.iter().any(|o| o == label) {
             continue;
         }
-        let out = args.fit.out.join(slug(label));
-        let fit = FitArgs { out: out.clone(), variant, backbone: backbone.clone(), no_da, ..args.fit.clone() };
-        eprintln!("== {label}: trainer fit --variant {} --backbone {backbone}{}", variant.as_str(), if no_da { " --no-da" } else { "" });
-        train::run(&fit)?;
-        let poses = out.join("poses.json");
-        let eval_args = EvalArgs { checkpoint: out.clone(), dataset: args.dataset.clone(), split: SplitArg::Test, out: poses.clone(), backend: args.fit.backend };
-        eval::run(&eval_args)?;
-        let file = synth::poses::read_poses(&poses)?;
-        let s: ErrorSummary = synth::poses::summarize(&file.errors());
-        results.push(Row {
-            label: label.to_string(),
-            variant: variant.as_str().into(),
-            backbone,
-            no_da,
-            median_t_cm: s.median_t_cm,
-            median_r_deg: s.median_r_deg,
-            within_5cm_5deg: s.within_5cm_5deg,
-            frames: s.n,
-        });
+        for &seed in &seeds {
+            results.push(train_and_score(args, label, variant, &backbone, no_da, seed)?);
+        }
     }
     write_outputs(&args.fit.out, &results)
 }
 
-fn write_outputs(dir: &std::path::Path, rows: &[Row]) -> Result<()> {
-    let mut md = String::from("| | median cm / deg | 5cm/5deg |\n|---|---|---|\n");
-    for r in rows {
-        md.push_str(&format!("| {} | {:.2}/{:.2} | {:.1}% |\n", r.label, r.median_t_cm, r.median_r_deg, 100.0 * r.within_5cm_5deg));
+/// One row at one seed: `trainer fit` (resumed or skipped when already trained), then
+/// `trainer eval` on the test split.
+fn train_and_score(args: &AblateArgs, label: &str, variant: Variant, backbone: &str, no_da: bool, seed: Option<u64>) -> Result<Row> {
+    let mut out = args.fit.out.join(slug(label));
+    if let Some(s) = seed {
+        out = out.join(format!("seed-{s}"));
     }
+    let fit = FitArgs {
+        out: out.clone(),
+        variant,
+        backbone: backbone.to_string(),
+        no_da,
+        seed: seed.unwrap_or(args.fit.seed),
+        ..args.fit.clone()
+    };
+    let seed_note = seed.map(|s| format!(" --seed {s}")).unwrap_or_default();
+    eprintln!("== {label}: trainer fit --variant {} --backbone {backbone}{}{seed_note}", variant.as_str(), if no_da { " --no-da" } else { "" });
+    train::run(&fit)?;
+    let poses = out.join("poses.json");
+    let eval_args = EvalArgs { checkpoint: out.clone(), dataset: args.dataset.clone(), split: SplitArg::Test, out: poses.clone(), backend: args.fit.backend };
+    eval::run(&eval_args)?;
+    let file = synth::poses::read_poses(&poses)?;
+    let s: ErrorSummary = synth::poses::summarize(&file.errors());
+    Ok(Row {
+        label: label.to_string(),
+        seed,
+        variant: variant.as_str().into(),
+        backbone: backbone.to_string(),
+        no_da,
+        median_t_cm: s.median_t_cm,
+        median_r_deg: s.median_r_deg,
+        within_5cm_5deg: s.within_5cm_5deg,
+        frames: s.n,
+    })
+}
+
+/// Each label's mean over its seeds (labels in first-seen order): the mean of the per-seed
+/// medians, as BENCHMARKS.md reports a spread of seeds.
+fn seed_means(rows: &[Row]) -> Vec<Row> {
+    let mut labels: Vec<&str> = Vec::new();
+    for r in rows {
+        if !labels.contains(&r.label.as_str()) {
+            labels.push(&r.label);
+        }
+    }
+    labels
+        .into_iter()
+        .map(|label| {
+            let group: Vec<&Row> = rows.iter().filter(|r| r.label == label).collect();
+            let mean = |f: fn(&Row) -> f64| group.iter().map(|r| f(r)).sum::<f64>() / group.len() as f64;
+            Row {
+                seed: None,
+                median_t_cm: mean(|r| r.median_t_cm),
+                median_r_deg: mean(|r| r.median_r_deg),
+                within_5cm_5deg: mean(|r| r.within_5cm_5deg),
+                ..group[0].clone()
+            }
+        })
+        .collect()
+}
+
+/// GRLoc's (translation, rotation) median over APR's, from the seed means: the paper's
+/// ablation has GRLoc at under half of APR's in both.
+fn grloc_over_apr(means: &[Row]) -> Option<(f64, f64)> {
+    let find = |label: &str| means.iter().find(|r| r.label == label);
+    let (g, a) = (find("GRLoc")?, find("APR")?);
+    Some((g.median_t_cm / a.median_t_cm, g.median_r_deg / a.median_r_deg))
+}
+
+/// The Markdown table: one line per row and seed; with several seeds, each label's mean too,
+/// and GRLoc's ratio to APR when both were trained.
+fn table_markdown(rows: &[Row]) -> String {
+    let multi = rows.iter().any(|r| r.seed.is_some());
+    let mut md = String::from(if multi { "| | seed | median cm / deg | 5cm/5deg |\n|---|---|---|---|\n" } else { "| | median cm / deg | 5cm/5deg |\n|---|---|---|\n" });
+    let line = |r: &Row, seed: &str| {
+        let cells = format!("{:.2}/{:.2} | {:.1}% |", r.median_t_cm, r.median_r_deg, 100.0 * r.within_5cm_5deg);
+        if multi { format!("| {} | {seed} | {cells}\n", r.label) } else { format!("| {} | {cells}\n", r.label) }
+    };
+    for r in rows {
+        md.push_str(&line(r, &r.seed.map(|s| s.to_string()).unwrap_or_default()));
+    }
+    if multi {
+        let means = seed_means(rows);
+        for r in &means {
+            md.push_str(&line(r, "mean"));
+        }
+        if let Some((t, r)) = grloc_over_apr(&means) {
+            md.push_str(&format!("\nGRLoc / APR (seed means): {t:.2}x translation, {r:.2}x rotation\n"));
+        }
+    }
+    md
+}
+
+fn write_outputs(dir: &std::path::Path, rows: &[Row]) -> Result<()> {
+    let md = table_markdown(rows);
     print!("{md}");
     crate::write_file(&dir.join("ablation.md"), md.as_bytes())?;
     crate::write_file(&dir.join("ablation.json"), serde_json::to_string_pretty(rows)?.as_bytes())?;
-    let bars: Vec<(String, f64, f64)> = rows.iter().map(|r| (r.label.clone(), r.median_t_cm, r.median_r_deg)).collect();
+    let plotted = if rows.iter().any(|r| r.seed.is_some()) { seed_means(rows) } else { rows.to_vec() };
+    let bars: Vec<(String, f64, f64)> = plotted.iter().map(|r| (r.label.clone(), r.median_t_cm, r.median_r_deg)).collect();
     let png: PathBuf = dir.join("ablation.png");
     synth::plots::bar_pairs_png(&png, "ablation: median error", &bars)?;
     println!("wrote {}, ablation.json, ablation.png", dir.join("ablation.md").display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(label: &str, seed: Option<u64>, t: f64, r: f64) -> Row {
+        Row { label: label.into(), seed, variant: String::new(), backbone: "nano".into(), no_da: false, median_t_cm: t, median_r_deg: r, within_5cm_5deg: 0.0, frames: 100 }
+    }
+
+    #[test]
+    fn seed_means_and_the_ratio_to_apr_match_a_hand_computation() {
+        // Session 7's three seeds on the procedural scene (BENCHMARKS.md, trainer).
+        let rows = vec![
+            row("APR", Some(0), 161.8, 88.86),
+            row("APR", Some(1), 154.7, 95.54),
+            row("APR", Some(2), 146.8, 44.36),
+            row("GRLoc", Some(0), 100.9, 17.94),
+            row("GRLoc", Some(1), 81.3, 13.82),
+            row("GRLoc", Some(2), 105.3, 16.57),
+        ];
+        let means = seed_means(&rows);
+        assert_eq!(means.iter().map(|r| r.label.as_str()).collect::<Vec<_>>(), ["APR", "GRLoc"]);
+        assert!((means[0].median_t_cm - (161.8 + 154.7 + 146.8) / 3.0).abs() < 1e-9);
+        assert!((means[1].median_r_deg - (17.94 + 13.82 + 16.57) / 3.0).abs() < 1e-9);
+        let (t, r) = grloc_over_apr(&means).unwrap();
+        assert!((t - 287.5 / 463.3).abs() < 1e-9, "{t}");
+        assert!((r - 48.33 / 228.76).abs() < 1e-9, "{r}");
+        let md = table_markdown(&rows);
+        assert!(md.contains("| GRLoc | mean | 95.83/16.11 |"), "{md}");
+        assert!(md.contains("GRLoc / APR (seed means): 0.62x translation, 0.21x rotation"), "{md}");
+    }
+
+    #[test]
+    fn a_single_seed_table_keeps_its_layout_and_claims_no_ratio() {
+        let rows = vec![row("APR", None, 160.0, 80.0), row("GRLoc", None, 100.0, 20.0)];
+        let md = table_markdown(&rows);
+        assert!(md.starts_with("| | median cm / deg | 5cm/5deg |"), "{md}");
+        assert!(md.contains("| GRLoc | 100.00/20.00 | 0.0% |"), "{md}");
+        assert!(!md.contains("mean") && !md.contains("GRLoc / APR"), "{md}");
+    }
 }
