@@ -33,7 +33,7 @@ run="${run:-runs/$scene}"
 
 if [ "$scene" = procedural ]; then
   : "${SCENE_WIDTH:=160}" "${SCENE_HEIGHT:=120}" "${SCENE_FRAMES:=100}" "${SCENE_SEED:=0}"
-  # Fit: 1500 steps, 40k Gaussians (27.95 dB colour-corrected, 1.36 cm median depth error on
+  # Fit: 1500 steps, 40k Gaussians (27.6-28.0 dB colour-corrected, 1.35 cm median depth error on
   # the held-out sequence; 20k reached 27.17 dB / 1.82 cm: BENCHMARKS.md, "synth fit"). The
   # larger model is what lets refine correct the network's poses (BENCHMARKS.md, "refine",
   # session 9: 20k gave 1.3x, 40k 11x from the same poses). Init points as synth fit's own
