@@ -14,8 +14,14 @@ use common::{random_items, GRID, SIZE};
 /// Full-batch steps of an overfitting run.
 const STEPS: usize = 300;
 
+/// The backend's seed is global: two runs initialising in parallel test threads would draw
+/// from one generator in a racing order, so each run's initial weights (and how close it gets
+/// in [`STEPS`]) would change from run to run. One run at a time keeps every run the same.
+static ONE_RUN_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// Median (cm, deg) on 4 samples before and after [`STEPS`] full-batch steps of `variant`.
 fn overfit(variant: Variant) -> (synth::poses::ErrorSummary, synth::poses::ErrorSummary) {
+    let _serial = ONE_RUN_AT_A_TIME.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
     let (items, norm) = random_items(3, &[Domain::Real; 4]);
     let device = burn::tensor::Device::flex().autodiff();
     device.seed(0);
