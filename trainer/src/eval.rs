@@ -35,6 +35,29 @@ pub struct EvalArgs {
     pub out: PathBuf,
     #[arg(long, value_enum, default_value = "flex")]
     pub backend: BackendKind,
+    /// Which weights to evaluate: the weight average when the checkpoint kept one (`ema`), or
+    /// the trained weights as the last step left them (`raw`).
+    #[arg(long, value_enum, default_value = "ema")]
+    pub weights: WeightsArg,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum WeightsArg {
+    /// `ema.bpk` when the checkpoint has one, else `model.bpk`.
+    Ema,
+    /// `model.bpk`.
+    Raw,
+}
+
+/// The network `trainer eval` scores: the checkpoint's weight average unless `weights` is
+/// `Raw` or it kept none. Returns the network and the file it came from.
+pub fn load_eval_model(dir: &Path, meta: &train::CheckpointMeta, weights: WeightsArg, device: &Device) -> Result<(GrlocNet, PathBuf)> {
+    let file = match (weights, meta.ema_decay) {
+        (WeightsArg::Ema, Some(_)) => dir.join(train::EMA_FILE),
+        _ => dir.join(train::MODEL_FILE),
+    };
+    let net = train::load_weights(&file, dir, &meta.net, device)?.valid();
+    Ok((net, file))
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -116,7 +139,8 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let dir = resolve_checkpoint(&args.checkpoint)?;
     let meta = train::read_meta(&dir)?;
     let device = args.backend.device().map_err(anyhow::Error::msg)?;
-    let net = train::load_model(&dir, &meta.net, &device)?.valid();
+    let (net, weights_file) = load_eval_model(&dir, &meta, args.weights, &device)?;
+    eprintln!("weights: {}", weights_file.display());
     let dataset = args.dataset.open()?;
     let items = frames_items(&dataset, args.split.split(), &meta.net, &meta.norm)?;
     if items.is_empty() {

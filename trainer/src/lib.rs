@@ -1,12 +1,13 @@
 //! GRLoc in burn: the dual-branch network ([`model`]), the differentiable Kabsch solvers
 //! ([`solver`]), the paper's losses ([`loss`]), shards to batches ([`data`]) and their colour jitter
-//! ([`augment`]), training
+//! ([`augment`]), the weight average ([`ema`]), training
 //! ([`train`]) and evaluation ([`eval`]). The `trainer` binary wraps `fit`, `eval` and `bench`.
 pub mod ablate;
 pub mod augment;
 pub mod backend;
 pub mod bench;
 pub mod data;
+pub mod ema;
 pub mod eval;
 pub mod loss;
 pub mod model;

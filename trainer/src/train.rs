@@ -27,6 +27,7 @@ use synth::shard::Domain;
 use crate::augment::{self, ColourJitter, RotationJitter};
 use crate::backend::BackendKind;
 use crate::data::{self, Item, SceneNorm, Set};
+use crate::ema::{WeightEma, DEFAULT_EMA_DECAY};
 use crate::eval;
 use crate::loss::{self, AdaptiveWeights, LossSwitches, Targets, Term};
 use crate::model::{GrlocNet, NetConfig, Prediction, Variant};
@@ -121,6 +122,11 @@ pub struct FitArgs {
     #[arg(long, default_value_t = DEFAULT_DROP_PATH)]
     #[serde(default)]
     pub drop_path: f64,
+    /// Decay of the exponential moving average of the weights that validation and
+    /// `trainer eval` use (`ema.bpk` beside the trained `model.bpk`); 0 turns it off.
+    #[arg(long, default_value_t = DEFAULT_EMA_DECAY)]
+    #[serde(default = "default_ema_decay")]
+    pub ema_decay: f64,
     /// Verify shard checksums before training.
     #[arg(long)]
     pub verify: bool,
@@ -138,6 +144,10 @@ pub struct FitArgs {
     /// Dataset whose test split is the validation set (optional), e.g. the scene folder.
     #[command(flatten)]
     pub validation: ValidationArgs,
+}
+
+fn default_ema_decay() -> f64 {
+    DEFAULT_EMA_DECAY
 }
 
 #[derive(Clone, Debug, clap::Args, Serialize, Deserialize)]
@@ -158,6 +168,12 @@ pub struct CurvePoint {
     pub terms: Vec<(String, f32)>,
     pub val_median_t_cm: Option<f64>,
     pub val_median_r_deg: Option<f64>,
+    /// The trained (not averaged) weights' validation medians, when an average is kept (the
+    /// `val_median_*` fields are then the average's).
+    #[serde(default)]
+    pub val_raw_median_t_cm: Option<f64>,
+    #[serde(default)]
+    pub val_raw_median_r_deg: Option<f64>,
     pub seconds: f64,
 }
 
@@ -172,10 +188,18 @@ pub struct CheckpointMeta {
     pub curve: Vec<CurvePoint>,
     /// The settings that must match for a resume.
     pub run_key: String,
+    /// Decay of the weight average saved as `ema.bpk` (`None`: no average kept).
+    #[serde(default)]
+    pub ema_decay: Option<f64>,
+    /// Updates the average has seen.
+    #[serde(default)]
+    pub ema_updates: usize,
 }
 
 pub const CHECKPOINT_JSON: &str = "checkpoint.json";
 pub const MODEL_FILE: &str = "model.bpk";
+/// The weight average (same network config as `model.bpk`).
+pub const EMA_FILE: &str = "ema.bpk";
 const OPTIM_FILE: &str = "optim.bpk";
 
 /// The training state between epochs.
@@ -183,13 +207,29 @@ pub struct State {
     pub net: GrlocNet,
     pub optim: ModuleOptimizer,
     pub meta: CheckpointMeta,
+    /// The weight average, when one is kept (`--ema-decay` > 0).
+    pub ema: Option<WeightEma>,
 }
 
 impl State {
-    /// A state before the first step (no loss weights, no curve).
+    /// A state before the first step (no loss weights, no curve, no weight average).
     pub fn new(net: GrlocNet, optim: ModuleOptimizer, config: &NetConfig, norm: SceneNorm, run_key: String) -> Self {
-        let meta = CheckpointMeta { net: config.clone(), norm, epochs_done: 0, step: 0, weights: AdaptiveWeights::default(), curve: Vec::new(), run_key };
-        State { net, optim, meta }
+        let meta = CheckpointMeta { net: config.clone(), norm, epochs_done: 0, step: 0, weights: AdaptiveWeights::default(), curve: Vec::new(), run_key, ema_decay: None, ema_updates: 0 };
+        State { net, optim, meta, ema: None }
+    }
+
+    /// Keeps an average of the weights from now on (decay 0: none).
+    pub fn with_ema(mut self, decay: f64) -> Self {
+        self.ema = (decay > 0.0).then(|| WeightEma::new(&self.net, decay));
+        self
+    }
+
+    /// One optimizer step done: the average takes the new weights in.
+    fn stepped(&mut self) {
+        self.meta.step += 1;
+        if let Some(ema) = &mut self.ema {
+            ema.update(&self.net);
+        }
     }
 }
 
@@ -198,6 +238,7 @@ pub fn run(args: &FitArgs) -> Result<()> {
     anyhow::ensure!(args.rot_aug.is_finite() && (0.0..90.0).contains(&args.rot_aug), "--rot-aug {} must be an angle in [0, 90) degrees", args.rot_aug);
     anyhow::ensure!((0.0..=1.0).contains(&args.rot_aug_prob), "--rot-aug-prob {} must be a probability in [0, 1]", args.rot_aug_prob);
     anyhow::ensure!(args.drop_path.is_finite() && (0.0..1.0).contains(&args.drop_path), "--drop-path {} must be a rate in [0, 1)", args.drop_path);
+    anyhow::ensure!(args.ema_decay.is_finite() && (0.0..1.0).contains(&args.ema_decay), "--ema-decay {} must be in [0, 1) (0: no weight average)", args.ema_decay);
     let devices = args.backend.train_devices(&args.devices).map_err(anyhow::Error::msg)?;
     if let Some(n) = args.real_per_step {
         let k = devices.len().min(args.batch_size).max(1);
@@ -216,13 +257,15 @@ pub fn run(args: &FitArgs) -> Result<()> {
     let start = Instant::now();
     for epoch in state.meta.epochs_done..args.epochs {
         let loss = train_epoch(args, &mut state, &real, synthetic.as_ref(), epoch, total_steps, &devices, &bar)?;
-        let (val_t, val_r) = validate(&state, &validation, &device);
+        let (val_t, val_r) = validate(state.ema.as_ref().map_or(&state.net, |e| &e.net), &state.meta.norm, &validation, &device);
+        let (raw_t, raw_r) = if state.ema.is_some() { validate(&state.net, &state.meta.norm, &validation, &device) } else { (None, None) };
+        let raw_note = raw_t.map(|t| format!(" (weight average; trained weights {t:.2} cm / {:.2} deg)", raw_r.unwrap_or(f64::NAN))).unwrap_or_default();
         say(&bar, format!(
             "epoch {:>3}/{}: loss {:.4}{}",
             epoch + 1,
             args.epochs,
             loss.0,
-            val_t.map(|t| format!(", validation median {t:.2} cm / {:.2} deg", val_r.unwrap_or(f64::NAN))).unwrap_or_default()
+            val_t.map(|t| format!(", validation median {t:.2} cm / {:.2} deg{raw_note}", val_r.unwrap_or(f64::NAN))).unwrap_or_default()
         ));
         state.meta.epochs_done = epoch + 1;
         state.meta.curve.push(CurvePoint {
@@ -232,6 +275,8 @@ pub fn run(args: &FitArgs) -> Result<()> {
             terms: loss.1,
             val_median_t_cm: val_t,
             val_median_r_deg: val_r,
+            val_raw_median_t_cm: raw_t,
+            val_raw_median_r_deg: raw_r,
             seconds: start.elapsed().as_secs_f64(),
         });
         state = save_checkpoint(&args.out, state)?;
@@ -267,6 +312,9 @@ fn run_key(args: &FitArgs) -> String {
     }
     if args.drop_path != DEFAULT_DROP_PATH {
         key.push_str(&format!("|drop-path {}", args.drop_path));
+    }
+    if args.ema_decay > 0.0 {
+        key.push_str(&format!("|ema {}", args.ema_decay));
     }
     key
 }
@@ -313,8 +361,12 @@ fn resume_or_init(args: &FitArgs, net_config: &NetConfig, norm: SceneNorm, devic
         if meta.run_key == key && meta.net == *net_config {
             let net = load_model(&dir, &meta.net, device)?;
             let optim = optimizer(args).load(dir.join(OPTIM_FILE)).map_err(|e| anyhow::anyhow!("{}: {e}", dir.join(OPTIM_FILE).display()))?;
+            let ema = match meta.ema_decay {
+                Some(decay) => Some(WeightEma { net: load_weights(&dir.join(EMA_FILE), &dir, &meta.net, device)?.valid(), decay, updates: meta.ema_updates }),
+                None => None,
+            };
             eprintln!("resuming from {} after epoch {}", dir.display(), meta.epochs_done);
-            return Ok(State { net, optim, meta });
+            return Ok(State { net, optim, meta, ema });
         }
         eprintln!("{}: checkpoint of a different run (settings changed): starting afresh", dir.display());
     }
@@ -323,7 +375,7 @@ fn resume_or_init(args: &FitArgs, net_config: &NetConfig, norm: SceneNorm, devic
     if let Some(file) = &args.pretrained {
         net = load_pretrained(net, file)?;
     }
-    Ok(State::new(net, optimizer(args), net_config, norm, key))
+    Ok(State::new(net, optimizer(args), net_config, norm, key).with_ema(args.ema_decay))
 }
 
 /// Loads timm weights into every branch's Swin backbone.
@@ -424,7 +476,7 @@ fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<
         let ctx = StepContext { lambda, grid: real.grid, p, sw, norm, domain_weight };
         let (value, logged) = optimisation_step(state, &items, n_main, devices, lr, &ctx)
             .with_context(|| format!("epoch {}, step {}", epoch + 1, state.meta.step))?;
-        state.meta.step += 1;
+        state.stepped();
         loss_sum += value;
         count += 1;
         last_terms = logged;
@@ -600,12 +652,13 @@ fn slice_targets(tg: &Targets, start: usize, len: usize) -> Targets {
     }
 }
 
-fn validate(state: &State, items: &[Item], device: &Device) -> (Option<f64>, Option<f64>) {
+/// Median errors of `net` on the validation items (none without items).
+fn validate(net: &GrlocNet, norm: &SceneNorm, items: &[Item], device: &Device) -> (Option<f64>, Option<f64>) {
     if items.is_empty() {
         return (None, None);
     }
-    let net = state.net.valid();
-    let poses = eval::predict(&net, items, &state.meta.norm, DEFAULT_BATCH, &device.clone().without_autodiff());
+    let net = net.valid();
+    let poses = eval::predict(&net, items, norm, DEFAULT_BATCH, &device.clone().without_autodiff());
     let errors: Vec<(f64, f64)> = items.iter().zip(&poses).map(|(it, est)| synth::poses::pose_error(est, &it.camera.c2w)).collect();
     let s = synth::poses::summarize(&errors);
     (Some(s.median_t_cm), Some(s.median_r_deg))
@@ -652,8 +705,14 @@ pub fn read_meta(dir: &Path) -> Result<CheckpointMeta> {
     serde_json::from_str(&text).with_context(|| format!("{}: not a trainer checkpoint", file.display()))
 }
 
+/// The trained weights of a checkpoint folder.
 pub fn load_model(dir: &Path, net: &NetConfig, device: &Device) -> Result<GrlocNet> {
-    let file = dir.join(MODEL_FILE);
+    load_weights(&dir.join(MODEL_FILE), dir, net, device)
+}
+
+/// A weights file (`model.bpk` or `ema.bpk`) of the checkpoint folder `dir`.
+pub fn load_weights(file: &Path, dir: &Path, net: &NetConfig, device: &Device) -> Result<GrlocNet> {
+    let file = file.to_path_buf();
     let record = ModuleRecord::load(&file).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
     net.init(device).try_load_record(record).map_err(|e| anyhow::anyhow!("{}: does not fit the network of {}: {e}", file.display(), dir.join(CHECKPOINT_JSON).display()))
 }
@@ -667,8 +726,12 @@ fn save_checkpoint(out: &Path, state: State) -> Result<State> {
     }
     std::fs::create_dir_all(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
     state.optim.save(tmp.join(OPTIM_FILE)).map_err(|e| anyhow::anyhow!("{}: {e}", tmp.join(OPTIM_FILE).display()))?;
-    let State { net, optim, meta } = state;
+    let State { net, optim, mut meta, ema } = state;
     net.clone().into_record().save(tmp.join(MODEL_FILE)).map_err(|e| anyhow::anyhow!("{}: {e}", tmp.join(MODEL_FILE).display()))?;
+    if let Some(ema) = &ema {
+        ema.net.clone().into_record().save(tmp.join(EMA_FILE)).map_err(|e| anyhow::anyhow!("{}: {e}", tmp.join(EMA_FILE).display()))?;
+    }
+    (meta.ema_decay, meta.ema_updates) = ema.as_ref().map_or((None, 0), |e| (Some(e.decay), e.updates));
     crate::write_file(&tmp.join(CHECKPOINT_JSON), serde_json::to_string_pretty(&meta)?.as_bytes())?;
     sync_dir(&tmp);
     if dir.exists() {
@@ -681,7 +744,7 @@ fn save_checkpoint(out: &Path, state: State) -> Result<State> {
     if old.exists() {
         std::fs::remove_dir_all(&old)?;
     }
-    Ok(State { net, optim, meta })
+    Ok(State { net, optim, meta, ema })
 }
 
 fn sync_dir(dir: &Path) {

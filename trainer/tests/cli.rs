@@ -76,6 +76,10 @@ fn fit_resumes_and_eval_writes_errors_that_agree_with_its_poses() {
     let meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("checkpoint/checkpoint.json")).unwrap()).unwrap();
     assert_eq!(meta["epochs_done"], 2);
     assert!(out.join("curve.png").is_file());
+    // The weight average is saved beside the trained weights and has seen every step.
+    assert!(out.join("checkpoint/ema.bpk").is_file());
+    assert_eq!(meta["ema_decay"], trainer::ema::DEFAULT_EMA_DECAY);
+    assert_eq!(meta["ema_updates"], meta["step"]);
     // The same command again resumes after the last epoch and trains no more.
     let r = trainer(&fit_args);
     assert!(r.status.success());
@@ -85,6 +89,7 @@ fn fit_resumes_and_eval_writes_errors_that_agree_with_its_poses() {
     let r = trainer(&["eval", "--checkpoint", &s(&out), "--scene", &s(&scene), "--split", "test", "--out", &s(&poses)]);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     assert!(String::from_utf8_lossy(&r.stdout).contains("median cm"));
+    assert!(String::from_utf8_lossy(&r.stderr).contains("ema.bpk"), "eval scores the weight average: {}", String::from_utf8_lossy(&r.stderr));
     let file = synth::poses::read_poses(&poses).unwrap();
     assert!(!file.poses.is_empty());
     for e in &file.poses {
@@ -95,6 +100,13 @@ fn fit_resumes_and_eval_writes_errors_that_agree_with_its_poses() {
         assert!(e.t_err_cm.unwrap().is_finite() && e.r_err_deg.unwrap().is_finite());
     }
     assert!(poses.with_extension("cdf.png").is_file());
+    // `--weights raw` scores the last step's weights: other poses than the average's.
+    let raw = dir.join("raw.json");
+    let r = trainer(&["eval", "--checkpoint", &s(&out), "--scene", &s(&scene), "--split", "test", "--out", &s(&raw), "--weights", "raw"]);
+    assert!(r.status.success() && String::from_utf8_lossy(&r.stderr).contains("model.bpk"), "{}", String::from_utf8_lossy(&r.stderr));
+    let raw = synth::poses::read_poses(&raw).unwrap();
+    assert_eq!(raw.poses.len(), file.poses.len());
+    assert!(raw.poses.iter().zip(&file.poses).any(|(a, b)| (a.c2w.w_axis - b.c2w.w_axis).length() > 1e-6), "raw and averaged weights gave the same poses");
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -108,7 +120,7 @@ fn bad_inputs_are_named_and_write_nothing() {
     assert!(String::from_utf8_lossy(&r.stderr).contains("no-shards"), "{}", String::from_utf8_lossy(&r.stderr));
     assert!(!dir.join("o").join("checkpoint").exists());
     // Settings refused before any data is read, each by its flag.
-    for (flag, value) in [("--real-per-step", "3"), ("--real-per-step", "0"), ("--drop-path", "1.5")] {
+    for (flag, value) in [("--real-per-step", "3"), ("--real-per-step", "0"), ("--drop-path", "1.5"), ("--ema-decay", "1")] {
         let r = trainer(&["fit", "--shards", &s(&missing), "--out", &s(&dir.join("o")), "--devices", "0,1", flag, value]);
         let err = String::from_utf8_lossy(&r.stderr);
         assert!(!r.status.success() && err.contains(&format!("{flag} {value}")), "{flag} {value}: {err}");
