@@ -2,9 +2,7 @@
 //! the same gradient as the whole batch on one (the oracle: the single-device step). Runs on
 //! the flex CPU device twice, which exercises the sharding, loss weighting, fork, device move
 //! and accumulation of the multi-GPU path; only the GPUs themselves are left out.
-use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::SgdConfig;
-use burn::tensor::Tensor;
 use synth::shard::Domain;
 use trainer::data::{Item, SceneNorm};
 use trainer::loss::AdaptiveWeights;
@@ -12,20 +10,8 @@ use trainer::model::{GrlocNet, NetConfig, Variant};
 use trainer::train::{self, State, StepContext};
 
 mod common;
-use common::{random_items, GRID, SIZE};
+use common::{flatten, random_items, GRID, SIZE};
 
-/// Every float parameter, flattened in visiting order.
-struct Flatten(Vec<f32>);
-impl ModuleVisitor for Flatten {
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        self.0.extend(param.val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap());
-    }
-}
-fn flatten(net: &GrlocNet) -> Vec<f32> {
-    let mut v = Flatten(Vec::new());
-    net.visit(&mut v);
-    v.0
-}
 
 fn state(net: GrlocNet, config: &NetConfig, norm: SceneNorm, weights: AdaptiveWeights) -> State {
     // Plain SGD (no momentum): the parameter change is exactly -lr * gradient.

@@ -5,18 +5,10 @@ use burn::tensor::Tensor;
 use trainer::ema::WeightEma;
 use trainer::model::{GrlocNet, NetConfig, Variant};
 
-/// Every float parameter, flattened in visiting order.
-struct Flatten(Vec<f32>);
-impl ModuleVisitor for Flatten {
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        self.0.extend(param.val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap());
-    }
-}
-fn flatten(net: &GrlocNet) -> Vec<f32> {
-    let mut v = Flatten(Vec::new());
-    net.visit(&mut v);
-    v.0
-}
+#[allow(dead_code)] // the shared training items are not used here
+mod common;
+use common::flatten;
+
 
 /// Adds a constant to every float parameter.
 struct Shift(f32);

@@ -1,9 +1,12 @@
 //! Shared by the training-path tests: random images at random poses as training items.
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::tensor::Tensor;
 use glam::{DMat4, DQuat, DVec3};
 use rand::{Rng, SeedableRng};
 use splat::camera::Camera;
 use synth::shard::Domain;
 use trainer::data::{self, Item, SceneNorm};
+use trainer::model::GrlocNet;
 
 /// Image side (square) and patch grid of the test items.
 pub const SIZE: usize = 32;
@@ -32,4 +35,20 @@ pub fn random_items(seed: u64, domains: &[Domain]) -> (Vec<Item>, SceneNorm) {
         })
         .collect();
     (items, norm)
+}
+
+/// Every float parameter, flattened in visiting order.
+struct Flatten(Vec<f32>);
+impl ModuleVisitor for Flatten {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        self.0.extend(param.val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap());
+    }
+}
+
+/// A network's float parameters in visiting order, as host values.
+#[allow(dead_code)] // not every test file that shares this module reads weights
+pub fn flatten(net: &GrlocNet) -> Vec<f32> {
+    let mut v = Flatten(Vec::new());
+    net.visit(&mut v);
+    v.0
 }
