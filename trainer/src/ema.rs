@@ -4,7 +4,8 @@
 //! Why: a small backbone trained from scratch for a few hundred steps ends wherever the last
 //! noisy AdamW steps left it, and runs that differ only in their seed spread widely on held-out
 //! poses (BENCHMARKS.md, trainer: 79-154 cm over six seeds of one room). Averaging the weights
-//! of the last few hundred steps is the usual cure for that variance.
+//! of the last few hundred steps is the usual cure for that variance; on the CPU pipeline it
+//! measured no better (see [`DEFAULT_EMA_DECAY`]), so it is off unless `--ema-decay` is given.
 //!
 //! The average is updated after every optimizer step:
 //! `ema = decay_n ema + (1 - decay_n) w`, with `decay_n = min(decay, n / (n + 1))` for the
@@ -16,11 +17,12 @@ use burn::tensor::Tensor;
 
 use crate::model::GrlocNet;
 
-/// The averaging decay (an effective window of `1 / (1 - decay)` = 200 steps, a quarter of
-/// the procedural pipeline's 800 steps, where the cosine schedule's learning rate is low).
-/// timm's default 0.9998 is sized for ImageNet's ~10^5 steps and would average in the
-/// whole run here.
-pub const DEFAULT_EMA_DECAY: f64 = 0.995;
+/// Off (0) by default: measured on the procedural pipeline with three seeds (BENCHMARKS.md,
+/// trainer, session 10), a decay of 0.995 (a 200-step window, a quarter of the pipeline's 800
+/// steps) gave seed means of 94.0 cm / 17.8 deg against the trained weights' 94.8 / 17.1, and
+/// no smaller spread between seeds (75-124 cm against 82-115). timm's default 0.9998 is sized
+/// for ImageNet's ~10^5 steps; longer runs than the CPU pipeline's may gain from it.
+pub const DEFAULT_EMA_DECAY: f64 = 0.0;
 
 /// The averaged network (without autodiff) and how many updates it has seen.
 #[derive(Clone, Debug)]

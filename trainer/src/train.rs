@@ -122,8 +122,9 @@ pub struct FitArgs {
     #[arg(long, default_value_t = DEFAULT_DROP_PATH)]
     #[serde(default)]
     pub drop_path: f64,
-    /// Decay of the exponential moving average of the weights that validation and
-    /// `trainer eval` use (`ema.bpk` beside the trained `model.bpk`); 0 turns it off.
+    /// Decay of an exponential moving average of the weights (e.g. 0.995), which validation and
+    /// `trainer eval` then use (`ema.bpk` beside the trained `model.bpk`); 0 (the default) keeps
+    /// none.
     #[arg(long, default_value_t = DEFAULT_EMA_DECAY)]
     #[serde(default = "default_ema_decay")]
     pub ema_decay: f64,

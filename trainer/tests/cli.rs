@@ -70,7 +70,7 @@ fn fit_resumes_and_eval_writes_errors_that_agree_with_its_poses() {
     let shards = write_shards(&scene, &dir);
     let out = dir.join("run");
     let s = |p: &Path| p.to_str().unwrap().to_string();
-    let fit_args = ["fit", "--shards", &s(&shards), "--out", &s(&out), "--epochs", "2", "--batch-size", "4"];
+    let fit_args = ["fit", "--shards", &s(&shards), "--out", &s(&out), "--epochs", "2", "--batch-size", "4", "--ema-decay", "0.995"];
     let r = trainer(&fit_args);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     let meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("checkpoint/checkpoint.json")).unwrap()).unwrap();
@@ -78,7 +78,7 @@ fn fit_resumes_and_eval_writes_errors_that_agree_with_its_poses() {
     assert!(out.join("curve.png").is_file());
     // The weight average is saved beside the trained weights and has seen every step.
     assert!(out.join("checkpoint/ema.bpk").is_file());
-    assert_eq!(meta["ema_decay"], trainer::ema::DEFAULT_EMA_DECAY);
+    assert_eq!(meta["ema_decay"], 0.995);
     assert_eq!(meta["ema_updates"], meta["step"]);
     // The same command again resumes after the last epoch and trains no more.
     let r = trainer(&fit_args);
