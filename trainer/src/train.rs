@@ -189,7 +189,9 @@ pub struct CheckpointMeta {
     pub curve: Vec<CurvePoint>,
     /// The settings that must match for a resume.
     pub run_key: String,
-    /// Decay of the weight average saved as `ema.bpk` (`None`: no average kept).
+    /// Decay of the weight average saved as `ema.bpk` (`None`: no average kept). This and
+    /// `ema_updates` are copied from [`State::ema`] when the checkpoint is saved; in memory the
+    /// average itself is the record.
     #[serde(default)]
     pub ema_decay: Option<f64>,
     /// Updates the average has seen.
@@ -713,8 +715,7 @@ pub fn load_model(dir: &Path, net: &NetConfig, device: &Device) -> Result<GrlocN
 
 /// A weights file (`model.bpk` or `ema.bpk`) of the checkpoint folder `dir`.
 pub fn load_weights(file: &Path, dir: &Path, net: &NetConfig, device: &Device) -> Result<GrlocNet> {
-    let file = file.to_path_buf();
-    let record = ModuleRecord::load(&file).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
+    let record = ModuleRecord::load(file).map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
     net.init(device).try_load_record(record).map_err(|e| anyhow::anyhow!("{}: does not fit the network of {}: {e}", file.display(), dir.join(CHECKPOINT_JSON).display()))
 }
 
