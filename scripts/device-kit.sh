@@ -9,7 +9,7 @@
 # That machine has no Rust toolchain and reaches no network, and what travels there is capped
 # at 64 MiB, so the binaries are built here: the workspace's dev profile (dependencies at
 # opt-level 3, as CI builds them) with the trainer's `wgpu` feature, stripped of their line
-# tables and xz-compressed (trainer ~17 MiB -> ~4 MiB). Beside them go the Vulkan loader
+# tables and xz-compressed (the flex-only trainer: 17 -> 3.7 MiB). Beside them go the Vulkan loader
 # packages (Debian amd64 .debs), which that image may lack (device README: "If `ldconfig -p |
 # grep libvulkan` prints nothing there, bring the loaders"); device-bench.sh unpacks them only
 # where no loader is installed.
