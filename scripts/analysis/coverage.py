@@ -37,8 +37,12 @@ for name, m in test:
     c = [m[i][3] for i in range(3)]
     ds = [math.sqrt(sum((t[1][i][3] - c[i]) ** 2 for i in range(3))) for t in train if angle(m, t[1]) < ANGLE]
     near.append(100 * min(ds) if ds else float("inf"))
-print(f"  nearest centre among training cameras within {ANGLE:.0f} deg: median {med(near):.1f} cm, "
-      f"first 83 {med(near[:83]):.1f} cm, last 17 {med(near[83:]):.1f} cm, none within {ANGLE:.0f} deg: {sum(1 for x in near if x == float('inf'))}")
+# The procedural room's far stretch: frames 83 on of its 100-frame test sequence.
+FAR_FROM = 83
+split = len(test) > FAR_FROM
+print(f"  nearest centre among training cameras within {ANGLE:.0f} deg: median {med(near):.1f} cm"
+      + (f", first {FAR_FROM} {med(near[:FAR_FROM]):.1f} cm, from {FAR_FROM} on {med(near[FAR_FROM:]):.1f} cm" if split else "")
+      + f"; none within {ANGLE:.0f} deg: {sum(1 for x in near if x == float('inf'))}")
 # Session 11's measure: the training camera nearest in cm + 3 x deg, its cm and deg.
 cs, ds = [], []
 for name, m in test:
@@ -47,4 +51,5 @@ for name, m in test:
         return 100 * math.sqrt(sum((t[1][i][3] - c[i]) ** 2 for i in range(3))), angle(m, t[1])
     d, a = min((cost(t) for t in train), key=lambda x: x[0] + 3 * x[1])
     cs.append(d); ds.append(a)
-print(f"  nearest in cm + 3 deg: median {med(cs):.1f} cm / {med(ds):.1f} deg; first 83 {med(cs[:83]):.1f} / {med(ds[:83]):.1f}, last 17 {med(cs[83:]):.1f} / {med(ds[83:]):.1f}")
+print(f"  nearest in cm + 3 deg: median {med(cs):.1f} cm / {med(ds):.1f} deg"
+      + (f"; first {FAR_FROM} {med(cs[:FAR_FROM]):.1f} / {med(ds[:FAR_FROM]):.1f}, from {FAR_FROM} on {med(cs[FAR_FROM:]):.1f} / {med(ds[FAR_FROM:]):.1f}" if split else ""))
