@@ -14,17 +14,17 @@ def load(p):
 def angle(a, b):
     tr = sum(a[i][j] * b[i][j] for i in range(3) for j in range(3))
     return math.degrees(math.acos(max(-1.0, min(1.0, (tr - 1) / 2))))
+def centre_cm(a, b):
+    return 100 * math.sqrt(sum((a[i][3] - b[i][3]) ** 2 for i in range(3)))
 def med(xs):
     xs = sorted(xs); n = len(xs)
     return xs[n // 2] if n % 2 else 0.5 * (xs[n // 2 - 1] + xs[n // 2])
 train, test = load(sys.argv[1]), load(sys.argv[2])
 rows = []
 for name, m in test:
-    c = [m[i][3] for i in range(3)]
-    best = min(train, key=lambda t: sum((t[1][i][3] - c[i]) ** 2 for i in range(3)))
-    d = math.sqrt(sum((best[1][i][3] - c[i]) ** 2 for i in range(3)))
+    best = min(train, key=lambda t: centre_cm(m, t[1]))
     minang = min(angle(m, t[1]) for t in train)
-    rows.append((name, 100 * d, angle(m, best[1]), minang))
+    rows.append((name, centre_cm(m, best[1]), angle(m, best[1]), minang))
 print(f"test {len(test)} train {len(train)}: nearest centre median {med([r[1] for r in rows]):.1f} cm, "
       f"its rotation {med([r[2] for r in rows]):.1f} deg, nearest rotation {med([r[3] for r in rows]):.1f} deg")
 far = [r for r in rows if r[1] > 100]
@@ -34,9 +34,8 @@ print(f"  {len(far)} test frames > 100 cm from every training centre; 90th pct {
 ANGLE = 20.0
 near = []
 for name, m in test:
-    c = [m[i][3] for i in range(3)]
-    ds = [math.sqrt(sum((t[1][i][3] - c[i]) ** 2 for i in range(3))) for t in train if angle(m, t[1]) < ANGLE]
-    near.append(100 * min(ds) if ds else float("inf"))
+    ds = [centre_cm(m, t[1]) for t in train if angle(m, t[1]) < ANGLE]
+    near.append(min(ds) if ds else float("inf"))
 # The procedural room's far stretch: frames 83 on of its 100-frame test sequence.
 FAR_FROM = 83
 split = len(test) > FAR_FROM
@@ -46,10 +45,7 @@ print(f"  nearest centre among training cameras within {ANGLE:.0f} deg: median {
 # Session 11's measure: the training camera nearest in cm + 3 x deg, its cm and deg.
 cs, ds = [], []
 for name, m in test:
-    c = [m[i][3] for i in range(3)]
-    def cost(t):
-        return 100 * math.sqrt(sum((t[1][i][3] - c[i]) ** 2 for i in range(3))), angle(m, t[1])
-    d, a = min((cost(t) for t in train), key=lambda x: x[0] + 3 * x[1])
+    d, a = min(((centre_cm(m, t[1]), angle(m, t[1])) for t in train), key=lambda x: x[0] + 3 * x[1])
     cs.append(d); ds.append(a)
 print(f"  nearest in cm + 3 deg: median {med(cs):.1f} cm / {med(ds):.1f} deg"
       + (f"; first {FAR_FROM} {med(cs[:FAR_FROM]):.1f} / {med(ds[:FAR_FROM]):.1f}, from {FAR_FROM} on {med(cs[FAR_FROM:]):.1f} / {med(ds[FAR_FROM:]):.1f}" if split else ""))
