@@ -51,6 +51,7 @@ else
   : "${RENDER_VIEWS:=800}" "${RENDER_WIDTH:=256}" "${RENDER_HEIGHT:=192}"
   : "${TRAIN_EPOCHS:=30}" "${TRAIN_BATCH:=4}" "${TRAIN_MAX_SYNTHETIC:=0}" "${TRAIN_BACKBONE:=nano}"
 fi
+# TRAIN_LR (unset: trainer fit's default, 3e-4 for GRLoc; sessions 1-12 trained at 1e-3).
 # Evaluate and refine on the whole test set (RAP, DSAC*, ACE do): medians of 25 frames moved
 # by tens of centimetres between runs.
 : "${EVAL_STRIDE:=1}"
@@ -123,7 +124,7 @@ val_args=(--val-scene "${scene_args[1]}")
 [ -n "$data_root" ] && val_args+=(--val-data-root "$data_root")
 stage trainer-fit "$run/grloc" "$bin/trainer" fit --shards "$run/shards" \
   --out "$run/grloc" --backbone "$TRAIN_BACKBONE" --epochs "$TRAIN_EPOCHS" --batch-size "$TRAIN_BATCH" \
-  --max-synthetic "$TRAIN_MAX_SYNTHETIC" "${val_args[@]}"
+  --max-synthetic "$TRAIN_MAX_SYNTHETIC" ${TRAIN_LR:+--lr "$TRAIN_LR"} "${val_args[@]}"
 stage trainer-eval "$run/grloc/poses.json" "$bin/trainer" eval --checkpoint "$run/grloc" "${scene_args[@]}" \
   --split test --test-stride "$EVAL_STRIDE" --out "$run/grloc/poses.json"
 stage refine "$run/grloc/refined.json" "$bin/refine" --init "$run/grloc/poses.json" --splat "$run/fit/scene.ply" \

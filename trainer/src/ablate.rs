@@ -4,7 +4,7 @@
 //! and `ablation.png` (bars), and reuses rows already trained (each row is a resumable fit).
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{bail, Result};
 use serde::Serialize;
 use synth::poses::ErrorSummary;
 
@@ -64,6 +64,11 @@ fn slug(label: &str) -> String {
 }
 
 pub fn run(args: &AblateArgs) -> Result<()> {
+    if args.fit.no_da {
+        // Each row fixes its own DA switch (only "W/o DA" trains without it): a global
+        // --no-da would be silently overridden row by row.
+        bail!("trainer ablate: --no-da is set per row (the \"W/o DA\" row trains without DA, every other row with it); pick rows with --only, or train one variant without DA with `trainer fit --no-da`");
+    }
     let seeds: Vec<Option<u64>> = if args.seeds.is_empty() { vec![None] } else { args.seeds.iter().map(|&s| Some(s)).collect() };
     let mut results = Vec::new();
     for (label, variant, backbone, no_da) in rows(&args.fit.backbone) {
@@ -221,5 +226,19 @@ mod tests {
         assert!(md.starts_with("| | median cm / deg | 5cm/5deg |"), "{md}");
         assert!(md.contains("| GRLoc | 100.00/20.00 | 0.0% |"), "{md}");
         assert!(!md.contains("mean") && !md.contains("GRLoc / APR"), "{md}");
+    }
+
+    #[test]
+    fn a_global_no_da_is_refused_not_silently_overridden() {
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            ablate: AblateArgs,
+        }
+        use clap::Parser;
+        let cli = Cli::try_parse_from(["ablate", "--shards", "/nonexistent/shards", "--out", "/nonexistent/out", "--scene", "procedural", "--only", "APR", "--no-da"]).unwrap();
+        let err = run(&cli.ablate).unwrap_err().to_string();
+        assert!(err.contains("--no-da is set per row"), "{err}");
+        assert!(!std::path::Path::new("/nonexistent/out").exists());
     }
 }

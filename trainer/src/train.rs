@@ -35,8 +35,22 @@ use crate::model::{GrlocNet, NetConfig, Prediction, Variant};
 /// Defaults sized for a CPU (2 cores, the `nano` backbone).
 pub const DEFAULT_EPOCHS: usize = 30;
 pub const DEFAULT_BATCH: usize = 8;
-/// AdamW learning rate for a backbone trained from scratch.
-pub const DEFAULT_LR: f64 = 1e-3;
+/// AdamW learning rate of a nano backbone trained from scratch, chosen on a held-out path of
+/// the procedural room over {1e-3, 3e-4, 1e-4} and three seeds (BENCHMARKS.md, trainer,
+/// "Session 13: the learning rate, chosen on a held-out path"); sessions 1-12 trained at 1e-3.
+pub const DEFAULT_LR: f64 = 3e-4;
+/// AdamW learning rate of the `apr` variant (one global feature regressed straight to the pose),
+/// chosen the same way over {1e-3, 3e-4, 1e-4, 3e-5}: at 1e-3 its loss rose again after the
+/// first epochs and it ended no better than the mean-centre predictor.
+pub const DEFAULT_APR_LR: f64 = 1e-4;
+
+/// The learning rate a variant trains at when `--lr` is not given.
+pub fn default_lr(variant: Variant) -> f64 {
+    match variant {
+        Variant::Apr => DEFAULT_APR_LR,
+        _ => DEFAULT_LR,
+    }
+}
 /// AdamW weight decay (PyTorch's default).
 pub const DEFAULT_WEIGHT_DECAY: f32 = 0.01;
 /// Share of the epochs trained with `p = 1` before switching to `p = 2` (paper: "warm-up").
@@ -84,8 +98,9 @@ pub struct FitArgs {
     pub epochs: usize,
     #[arg(long, default_value_t = DEFAULT_BATCH)]
     pub batch_size: usize,
-    #[arg(long, default_value_t = DEFAULT_LR)]
-    pub lr: f64,
+    /// AdamW peak learning rate (cosine decay) [default: 3e-4; 1e-4 for `--variant apr`].
+    #[arg(long)]
+    pub lr: Option<f64>,
     #[arg(long, default_value_t = DEFAULT_WEIGHT_DECAY)]
     pub weight_decay: f32,
     #[arg(long, default_value_t = DEFAULT_WARMUP_FRACTION)]
@@ -145,6 +160,13 @@ pub struct FitArgs {
     /// Dataset whose test split is the validation set (optional), e.g. the scene folder.
     #[command(flatten)]
     pub validation: ValidationArgs,
+}
+
+impl FitArgs {
+    /// `--lr`, or the variant's default.
+    pub fn peak_lr(&self) -> f64 {
+        self.lr.unwrap_or_else(|| default_lr(self.variant))
+    }
 }
 
 fn default_ema_decay() -> f64 {
@@ -300,7 +322,7 @@ fn run_key(args: &FitArgs) -> String {
         args.backbone,
         args.epochs,
         args.batch_size,
-        args.lr,
+        args.peak_lr(),
         args.warmup_fraction,
         args.domain_weight,
         args.no_da,
@@ -453,7 +475,7 @@ fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<
     for chunk in main.chunks(args.batch_size) {
         let progress = state.meta.step as f64 / total_steps.max(1) as f64;
         let lambda = (2.0 / (1.0 + (-GRL_RAMP * progress).exp()) - 1.0) as f32;
-        let lr = args.lr * (LR_FINAL_FRACTION + (1.0 - LR_FINAL_FRACTION) * 0.5 * (1.0 + (std::f64::consts::PI * progress).cos()));
+        let lr = args.peak_lr() * (LR_FINAL_FRACTION + (1.0 - LR_FINAL_FRACTION) * 0.5 * (1.0 + (std::f64::consts::PI * progress).cos()));
         let mut items: Vec<&Item> = Vec::with_capacity(2 * chunk.len());
         let n_main = chunk.len();
         match synthetic {
@@ -769,4 +791,34 @@ fn write_curve(out: &Path, curve: &[CurvePoint]) -> Result<()> {
     synth::plots::line_chart_png(&out.join("curve.png"), "trainer fit", "loss / cm", &series, true)?;
     crate::write_file(&out.join("curve.json"), serde_json::to_string_pretty(curve)?.as_bytes())?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        fit: FitArgs,
+    }
+
+    fn parse(extra: &[&str]) -> FitArgs {
+        let mut argv = vec!["fit", "--shards", "shards", "--out", "out"];
+        argv.extend_from_slice(extra);
+        Cli::try_parse_from(argv).unwrap().fit
+    }
+
+    #[test]
+    fn the_learning_rate_defaults_per_variant_and_an_explicit_one_wins() {
+        assert_eq!(parse(&[]).peak_lr(), DEFAULT_LR);
+        assert_eq!(parse(&["--variant", "apr"]).peak_lr(), DEFAULT_APR_LR);
+        assert_eq!(parse(&["--variant", "no-point"]).peak_lr(), DEFAULT_LR);
+        assert_eq!(parse(&["--variant", "apr", "--lr", "5e-4"]).peak_lr(), 5e-4);
+        // A run keyed before the default moved (1e-3, written into the key as `0.001`) still
+        // resumes when its learning rate is given explicitly.
+        let key = run_key(&parse(&["--lr", "1e-3", "--batch-size", "4"]));
+        assert!(key.contains("|nano|30|4|0.001|0.3|"), "{key}");
+    }
 }
