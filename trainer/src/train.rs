@@ -43,14 +43,6 @@ pub const DEFAULT_LR: f64 = 3e-4;
 /// chosen the same way over {1e-3, 3e-4, 1e-4, 3e-5}: at 1e-3 its loss rose again after the
 /// first epochs and it ended no better than the mean-centre predictor.
 pub const DEFAULT_APR_LR: f64 = 1e-4;
-
-/// The learning rate a variant trains at when `--lr` is not given.
-pub fn default_lr(variant: Variant) -> f64 {
-    match variant {
-        Variant::Apr => DEFAULT_APR_LR,
-        _ => DEFAULT_LR,
-    }
-}
 /// AdamW weight decay (PyTorch's default).
 pub const DEFAULT_WEIGHT_DECAY: f32 = 0.01;
 /// Share of the epochs trained with `p = 1` before switching to `p = 2` (paper: "warm-up").
@@ -77,6 +69,14 @@ const GRL_RAMP: f64 = 10.0;
 const LOG_EVERY_STEPS: usize = 10;
 /// Validation frames evaluated after each epoch at most.
 const MAX_VALIDATION_FRAMES: usize = 64;
+
+/// The learning rate a variant trains at when `--lr` is not given.
+pub fn default_lr(variant: Variant) -> f64 {
+    match variant {
+        Variant::Apr => DEFAULT_APR_LR,
+        _ => DEFAULT_LR,
+    }
+}
 
 #[derive(Clone, Debug, clap::Args, Serialize, Deserialize)]
 pub struct FitArgs {
@@ -816,6 +816,11 @@ mod tests {
         assert_eq!(parse(&["--variant", "apr"]).peak_lr(), DEFAULT_APR_LR);
         assert_eq!(parse(&["--variant", "no-point"]).peak_lr(), DEFAULT_LR);
         assert_eq!(parse(&["--variant", "apr", "--lr", "5e-4"]).peak_lr(), 5e-4);
+        // `--help` states the defaults; it must state these ones.
+        use clap::CommandFactory;
+        let help = Cli::command().render_long_help().to_string();
+        let stated = format!("[default: {DEFAULT_LR:e}; {DEFAULT_APR_LR:e} for `--variant apr`]");
+        assert!(help.contains(&stated), "{stated} not in\n{help}");
         // A run keyed before the default moved (1e-3, written into the key as `0.001`) still
         // resumes when its learning rate is given explicitly.
         let key = run_key(&parse(&["--lr", "1e-3", "--batch-size", "4"]));
