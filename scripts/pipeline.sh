@@ -51,7 +51,7 @@ else
   : "${RENDER_VIEWS:=800}" "${RENDER_WIDTH:=256}" "${RENDER_HEIGHT:=192}"
   : "${TRAIN_EPOCHS:=30}" "${TRAIN_BATCH:=4}" "${TRAIN_MAX_SYNTHETIC:=0}" "${TRAIN_BACKBONE:=nano}"
 fi
-# TRAIN_LR (unset: trainer fit's default, 3e-4 for GRLoc; sessions 1-12 trained at 1e-3).
+# TRAIN_LR (unset: trainer fit's own default, see `trainer fit --help`; sessions 1-12 trained at 1e-3).
 # Evaluate and refine on the whole test set (RAP, DSAC*, ACE do): medians of 25 frames moved
 # by tens of centimetres between runs.
 : "${EVAL_STRIDE:=1}"
