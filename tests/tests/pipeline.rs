@@ -50,16 +50,17 @@ fn pipeline(run: &Path) -> String {
     pipeline_with(run, &[])
 }
 
-/// The pipeline with `TINY` and then `overrides` in its environment.
+/// The pipeline with `TINY` and then `overrides` in its environment (`GRLOC_BIN` among them
+/// replaces the workspace's binaries).
 fn pipeline_with(run: &Path, overrides: &[(&str, &str)]) -> String {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/pipeline.sh");
     let out = Command::new("bash")
         .arg(&script)
         .arg("--run")
         .arg(run)
+        .env("GRLOC_BIN", bin_dir())
         .envs(TINY.iter().copied())
         .envs(overrides.iter().copied())
-        .env("GRLOC_BIN", bin_dir())
         .output()
         .expect("running scripts/pipeline.sh");
     let log = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
@@ -161,6 +162,24 @@ fn pipeline_end_to_end_on_a_tiny_procedural_scene() {
         let poses = read_poses(&run.join("grloc").join(file)).unwrap();
         assert_eq!(poses.poses.len(), test_frames.div_ceil(2), "{file} after EVAL_STRIDE=2");
     }
+
+    // A rebuilt binary reruns its stage and the later ones, though every command is the same:
+    // the binaries again, `refine` changed by one trailing byte (the ELF loader ignores it).
+    let rebuilt = run.join("bin-rebuilt");
+    std::fs::create_dir_all(&rebuilt).unwrap();
+    for b in ["synth", "trainer", "splat"] {
+        std::os::unix::fs::symlink(bin_dir().join(b), rebuilt.join(b)).unwrap();
+    }
+    let mut refine = std::fs::read(bin_dir().join("refine")).unwrap();
+    refine.push(0);
+    std::fs::write(rebuilt.join("refine"), refine).unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(rebuilt.join("refine"), std::fs::Permissions::from_mode(0o755)).unwrap();
+    let log = pipeline_with(&run, &[("EVAL_STRIDE", "2"), ("GRLOC_BIN", rebuilt.to_str().unwrap())]);
+    for s in &STAGES[..STAGES.len() - 1] {
+        assert!(log.contains(&format!("== {s}: done in an earlier run")), "{s} reran:\n{log}");
+    }
+    assert!(log.contains("== refine: its settings or an earlier stage changed"), "refine was not rerun:\n{log}");
 
     // Refinement lowers the error from a start inside its basin. The network above is metres
     // off (a few training steps), which no render-and-match recovers from, so the start here is
