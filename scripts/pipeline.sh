@@ -90,7 +90,8 @@ stage() {
   if [ -e "$marker" ] && [ "$changed" = 0 ] && [ "$(cat "$marker")" = "$want" ]; then
     echo "== $name: done in an earlier run"; return
   fi
-  if [ -e "$marker" ] || [ "$changed" = 1 ]; then
+  # Only an earlier run's output is announced and removed: a first run says nothing of it.
+  if [ -e "$output" ] && { [ -e "$marker" ] || [ "$changed" = 1 ]; }; then
     echo "== $name: its settings or an earlier stage changed since the last run: starting afresh"
     rm -rf "$output"
   fi
