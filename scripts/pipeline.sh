@@ -79,9 +79,9 @@ mkdir -p "$run/.done"
 # stage NAME OUTPUT CMD...: runs CMD unless stage NAME finished in an earlier run with the same
 # command (binary folder aside), the same binary (its content hash: a rebuilt program, whose
 # defaults or fixes may differ, reruns its stage) and every stage before it was reused; records
-# its wall time (replacing an earlier run's line). A stage that must run again because its command or an
-# earlier stage changed starts from an empty OUTPUT; one killed half-way (no marker) keeps
-# OUTPUT, and the commands resume from it (fit, render, trainer fit).
+# its wall time (replacing an earlier run's line). A stage that must run again because its
+# command, its binary or an earlier stage changed starts from an empty OUTPUT; one killed
+# half-way (no marker) keeps OUTPUT, and the commands resume from it (fit, render, trainer fit).
 changed=0
 stage() {
   local name="$1" output="$2"; shift 2
