@@ -3,7 +3,7 @@
 #
 #   scripts/pipeline.sh                          # built-in procedural scene, CPU-sized (~65 min on 2 cores)
 #   SCENE_SEED=1 scripts/pipeline.sh --run runs/room1     # another procedural room
-#   SCENE_TRAIN_SEQUENCES=4 scripts/pipeline.sh --run runs/dense  # twice the training paths
+#   SCENE_TRAIN_SEQUENCES=2 scripts/pipeline.sh --run runs/sparse # half the training paths
 #   scripts/pipeline.sh --scene chess --data-root data      # a 7-Scenes scene on disk
 #   scripts/pipeline.sh --scene KingsCollege --data-root data   # a Cambridge scene on disk
 #
@@ -34,7 +34,7 @@ run="${run:-runs/$scene}"
 
 if [ "$scene" = procedural ]; then
   : "${SCENE_WIDTH:=160}" "${SCENE_HEIGHT:=120}" "${SCENE_FRAMES:=100}" "${SCENE_SEED:=0}"
-  # SCENE_TRAIN_SEQUENCES (unset: synth make-scene's default, 2) training sequences of
+  # SCENE_TRAIN_SEQUENCES (unset: synth make-scene's default, 4) training sequences of
   # SCENE_FRAMES each; the test sequence is the one after them, so another count is another
   # test path too.
   # Fit: 1500 steps, 40k Gaussians (27.6-28.0 dB colour-corrected, 1.35 cm median depth error on

@@ -31,7 +31,7 @@ fn make_scene_then_info() {
         "9",
     ]);
     assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
-    assert!(String::from_utf8_lossy(&made.stdout).contains("wrote 9 frames"));
+    assert!(String::from_utf8_lossy(&made.stdout).contains("wrote 15 frames"));
 
     // By name under --data-root.
     let root = dir.path().to_str().unwrap();
@@ -41,13 +41,13 @@ fn make_scene_then_info() {
     assert_eq!(v["layout"], "procedural");
     assert_eq!(v["pose_source"], "procedural");
     assert_eq!(v["convention"], "opencv_c2w");
-    assert_eq!(v["train"]["frames"], 6);
+    assert_eq!(v["train"]["frames"], 12);
     assert_eq!(v["test"]["frames"], 3);
-    assert_eq!(v["test"]["sequences"][0], "seq-03");
+    assert_eq!(v["test"]["sequences"][0], "seq-05");
     assert_eq!(v["depth"], true);
     assert_eq!(v["train"]["intrinsics"][0]["width"], 40);
     let frames = v["frames"].as_array().unwrap();
-    assert_eq!(frames.len(), 9);
+    assert_eq!(frames.len(), 15);
     assert_eq!(frames[0]["name"], "seq-01/frame-000000.color.png");
     assert_eq!(frames[0]["c2w"][3], serde_json::json!([0.0, 0.0, 0.0, 1.0]));
 
@@ -55,7 +55,7 @@ fn make_scene_then_info() {
     let text = synth(&["info", "--scene", out_s]);
     assert!(text.status.success());
     let t = String::from_utf8_lossy(&text.stdout);
-    assert!(t.contains("procedural (7-Scenes layout + scene.json)") && t.contains("6 frames"), "{t}");
+    assert!(t.contains("procedural (7-Scenes layout + scene.json)") && t.contains("12 frames"), "{t}");
     assert!(!t.contains("\"frames\""), "text mode prints no JSON");
 }
 

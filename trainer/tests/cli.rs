@@ -21,7 +21,7 @@ fn tmp(tag: &str) -> PathBuf {
 
 fn make_scene(dir: &Path) -> PathBuf {
     let scene = dir.join("scene");
-    let config = synth::dataset::procedural::MakeSceneConfig { width: SIZE, height: SIZE, frames_per_sequence: 6, samples: 1, ..Default::default() };
+    let config = synth::dataset::procedural::MakeSceneConfig { width: SIZE, height: SIZE, frames_per_sequence: 6, samples: 1, train_sequences: 2, ..Default::default() };
     synth::dataset::procedural::make_scene(&scene, &config).unwrap();
     scene
 }

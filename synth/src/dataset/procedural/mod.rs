@@ -46,8 +46,11 @@ pub const DEFAULT_HEIGHT: u32 = 240;
 pub fn default_focal(width: u32) -> f64 {
     seven_scenes::RGB_FOCAL * width as f64 / seven_scenes::NATIVE_WIDTH as f64
 }
-/// Default sequences and frames: 2 train + 1 test sequences of 100 frames (300 frames).
-pub const DEFAULT_TRAIN_SEQUENCES: u32 = 2;
+/// Default sequences and frames: 4 train + 1 test sequences of 100 frames (500 frames). Four
+/// training paths, as 7-Scenes chess, pumpkin and stairs train on: with two, the test path had
+/// frames with no training camera within 20 deg and networks put a seed-dependent 29-55 % of
+/// their poses within refine's reach (BENCHMARKS.md, sessions 12 and 14).
+pub const DEFAULT_TRAIN_SEQUENCES: u32 = 4;
 pub const DEFAULT_TEST_SEQUENCES: u32 = 1;
 pub const DEFAULT_FRAMES: u32 = 100;
 /// Default colour rays per pixel per axis: 1, the pixel-centre ray; the sensor's lens blur
