@@ -92,7 +92,7 @@ stage() {
   fi
   # Only an earlier run's output is announced and removed: a first run says nothing of it.
   if [ -e "$output" ] && { [ -e "$marker" ] || [ "$changed" = 1 ]; }; then
-    echo "== $name: its settings or an earlier stage changed since the last run: starting afresh"
+    echo "== $name: its settings, its program or an earlier stage changed since the last run: starting afresh"
     rm -rf "$output"
   fi
   changed=1

@@ -154,7 +154,7 @@ fn pipeline_end_to_end_on_a_tiny_procedural_scene() {
         assert!(log.contains(&format!("== {s}: done in an earlier run")), "{s} reran:\n{log}");
     }
     for s in rerun {
-        assert!(log.contains(&format!("== {s}: its settings or an earlier stage changed")), "{s} was not rerun:\n{log}");
+        assert!(log.contains(&format!("== {s}: its settings, its program or an earlier stage changed")), "{s} was not rerun:\n{log}");
     }
     let ds = synth::dataset::Dataset::load(&run.join("scene"), &synth::dataset::LoadOptions::default()).unwrap();
     let test_frames = ds.frames(synth::dataset::Split::Test).len();
@@ -179,7 +179,7 @@ fn pipeline_end_to_end_on_a_tiny_procedural_scene() {
     for s in &STAGES[..STAGES.len() - 1] {
         assert!(log.contains(&format!("== {s}: done in an earlier run")), "{s} reran:\n{log}");
     }
-    assert!(log.contains("== refine: its settings or an earlier stage changed"), "refine was not rerun:\n{log}");
+    assert!(log.contains("== refine: its settings, its program or an earlier stage changed"), "refine was not rerun:\n{log}");
 
     // Refinement lowers the error from a start inside its basin. The network above is metres
     // off (a few training steps), which no render-and-match recovers from, so the start here is
