@@ -214,7 +214,7 @@ pub fn run(args: &Args) -> Result<()> {
         ..Default::default()
     };
     let ctx = GpuContext::new(args.adapter.as_deref())?;
-    let adapter = splat::gpu::describe(&ctx.info);
+    let adapter = ctx.describe();
     let mut refiner = Refiner::new(ctx, &gaussians, cfg)?;
     let n = poses.poses.len();
     let tty = std::io::stderr().is_terminal();

@@ -11,6 +11,7 @@
 use crate::constants::WG_SIZE;
 use crate::gaussians::{sh_rest_coeffs, Gaussians};
 use crate::gpu::kernels::{shader, Binding, Kernel, KernelSpec, ShaderFeatures};
+use crate::gpu::Rasterizer;
 use crate::gpu::uniforms::CameraUniform;
 use crate::gpu::{buffers, grid, GpuContext};
 use crate::render::{GpuScene, Renderer};
@@ -30,6 +31,13 @@ pub const RASTERIZE_BWD: KernelSpec = KernelSpec {
     entry: "rasterize_bwd",
     bindings: &[CAMERA, R, R, R, R, R, R, R, R, W],
 };
+/// [`RASTERIZE_BWD`]'s per-subgroup walk ([`crate::gpu::Rasterizer::Subgroup`]).
+pub const RASTERIZE_BWD_SUBGROUP: KernelSpec = KernelSpec {
+    file: "rasterize_bwd_subgroup.wgsl",
+    source: shader!("rasterize_bwd_subgroup.wgsl"),
+    entry: "rasterize_bwd",
+    bindings: RASTERIZE_BWD.bindings,
+};
 pub const PROJECT_BWD: KernelSpec = KernelSpec {
     file: "project_bwd.wgsl",
     source: shader!("project_bwd.wgsl"),
@@ -43,7 +51,7 @@ pub const SH_BWD: KernelSpec = KernelSpec {
     bindings: &[CAMERA, R, R, R, R, W, W, W],
 };
 /// The backward pass's kernels (registered in `gpu::kernels::REGISTRY`).
-pub const SPECS: &[&KernelSpec] = &[&RASTERIZE_BWD, &PROJECT_BWD, &SH_BWD];
+pub const SPECS: &[&KernelSpec] = &[&RASTERIZE_BWD, &RASTERIZE_BWD_SUBGROUP, &PROJECT_BWD, &SH_BWD];
 
 /// Gradient buffers for a scene of `n` Gaussians, laid out like the parameters.
 pub struct Gradients {
@@ -119,7 +127,14 @@ pub struct Backward {
 impl Backward {
     pub fn new(device: &wgpu::Device, features: ShaderFeatures) -> Self {
         Backward {
-            rasterize_bwd: Kernel::standalone_with(device, &RASTERIZE_BWD, features),
+            rasterize_bwd: Kernel::standalone_with(
+                device,
+                match features.rasterizer {
+                    Rasterizer::Workgroup => &RASTERIZE_BWD,
+                    Rasterizer::Subgroup => &RASTERIZE_BWD_SUBGROUP,
+                },
+                features,
+            ),
             project_bwd: Kernel::standalone_with(device, &PROJECT_BWD, features),
             sh_bwd: Kernel::standalone_with(device, &SH_BWD, features),
         }

@@ -144,7 +144,7 @@ pub fn run(renderer: &mut Renderer, cfg: &BenchConfig, mut progress: impl FnMut(
             });
         }
     }
-    Ok(BenchReport { adapter: crate::gpu::describe(&renderer.ctx.info), fma_peak_gflops: fma, flops_per_evaluation: FLOPS_PER_EVALUATION, cases })
+    Ok(BenchReport { adapter: renderer.ctx.describe(), fma_peak_gflops: fma, flops_per_evaluation: FLOPS_PER_EVALUATION, cases })
 }
 
 /// The report as a Markdown table.

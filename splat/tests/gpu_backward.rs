@@ -11,7 +11,7 @@ use splat::backward::{Backward, Gradients};
 use splat::camera::Camera;
 use splat::gaussians::Gaussians;
 use splat::gpu::kernels::ShaderFeatures;
-use splat::gpu::{buffers, GpuContext};
+use splat::gpu::{buffers, GpuContext, Rasterizer};
 use splat::random_scene::{default_camera, random_scene, RandomSceneConfig};
 use splat::reference;
 use splat::render::{RenderOptions, Renderer};
@@ -153,7 +153,7 @@ fn the_native_float_atomic_variant_gives_the_same_gradients() {
     }
     let cam = default_camera(40, 34);
     let g = small_scene(100, 1, 3, &cam);
-    check_all_parameters(&g, &cam, [0.0; 3], 4, ShaderFeatures { float_atomics: true, subgroups: false });
+    check_all_parameters(&g, &cam, [0.0; 3], 4, ShaderFeatures { float_atomics: true, subgroups: false, rasterizer: Rasterizer::Workgroup });
 }
 
 #[test]
@@ -166,7 +166,20 @@ fn the_subgroup_reduction_variant_gives_the_same_gradients() {
     let float_atomics = renderer().ctx.float_atomics;
     let cam = default_camera(40, 34);
     let g = small_scene(100, 2, 7, &cam);
-    check_all_parameters(&g, &cam, [0.1, 0.1, 0.1], 8, ShaderFeatures { float_atomics, subgroups: true });
+    check_all_parameters(&g, &cam, [0.1, 0.1, 0.1], 8, ShaderFeatures { float_atomics, subgroups: true, rasterizer: Rasterizer::Workgroup });
+}
+
+#[test]
+fn the_subgroup_walk_gives_the_same_gradients() {
+    let ctx_features = ShaderFeatures::of(&renderer().ctx);
+    let info = renderer().ctx.info.clone();
+    if !ctx_features.subgroups || info.subgroup_min_size < splat::gpu::SUBGROUP_WALK_BATCH {
+        eprintln!("adapter cannot run the per-subgroup walk: only the workgroup rasterizer runs here");
+        return;
+    }
+    let cam = default_camera(40, 34);
+    let g = small_scene(100, 2, 9, &cam);
+    check_all_parameters(&g, &cam, [0.1, 0.2, 0.0], 10, ShaderFeatures { rasterizer: Rasterizer::Subgroup, ..ctx_features });
 }
 
 /// The pose gradient, checked along the 6 directions of a left-multiplied twist on the

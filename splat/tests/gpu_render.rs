@@ -74,6 +74,40 @@ fn random_scenes_match_the_cpu_reference() {
     }
 }
 
+/// The other tests render with the rasterizer the device chose (the per-subgroup walk on
+/// lavapipe); here both pairs render the same scenes on one device.
+#[test]
+fn both_rasterizers_match_the_cpu_reference() {
+    use splat::gpu::kernels::ShaderFeatures;
+    use splat::gpu::Rasterizer;
+    let ctx = GpuContext::new(None).expect("a wgpu adapter (lavapipe)");
+    let mut variants = vec![Rasterizer::Workgroup];
+    if ctx.subgroups && ctx.info.subgroup_min_size >= splat::gpu::SUBGROUP_WALK_BATCH {
+        variants.push(Rasterizer::Subgroup);
+    } else {
+        eprintln!("adapter cannot run the per-subgroup walk: only the workgroup rasterizer runs here");
+    }
+    let features = ShaderFeatures::of(&ctx);
+    let mut outputs = vec![];
+    for rasterizer in variants {
+        let ctx = GpuContext::new(None).unwrap();
+        let mut r = Renderer::with_features(ctx, ShaderFeatures { rasterizer, ..features });
+        // Lists longer than one batch of either kernel, saturating pixels, SH 3, ragged tiles.
+        for (seed, &(n, w, h)) in [(3_000usize, 97u32, 61u32), (30_000, 160, 120)].iter().enumerate() {
+            let cam = default_camera(w, h);
+            let cfg = RandomSceneConfig { num_gaussians: n, sh_degree: 3, seed: 40 + seed as u64, ..Default::default() };
+            let g = random_scene(&cfg, &cam);
+            let scene = r.upload(&g).unwrap();
+            let gpu = r.render(&scene, &cam, &RenderOptions { background: [0.3, 0.1, 0.2] }).unwrap();
+            assert_close(&gpu, &reference::render(&g, &cam, [0.3, 0.1, 0.2]), &format!("{rasterizer:?}, {n} Gaussians"));
+            outputs.push((rasterizer, n, gpu));
+        }
+    }
+    for (rasterizer, n, out) in &outputs {
+        assert!(out.alpha.iter().any(|&a| a > 0.99), "{rasterizer:?} {n}: some pixels should saturate");
+    }
+}
+
 #[test]
 fn a_tilted_camera_with_off_centre_intrinsics_matches() {
     let mut cam = default_camera(150, 100);
@@ -258,9 +292,9 @@ fn float_atomic_scatter_add_matches_a_serial_sum_in_both_variants() {
     for (&i, &v) in indices.iter().zip(&values) {
         expected[i as usize] += v as f64;
     }
-    let mut variants = vec![ShaderFeatures { float_atomics: false, subgroups: false }];
+    let mut variants = vec![ShaderFeatures { float_atomics: false, subgroups: false, ..Default::default() }];
     if r.ctx.float_atomics {
-        variants.push(ShaderFeatures { float_atomics: true, subgroups: false });
+        variants.push(ShaderFeatures { float_atomics: true, subgroups: false, ..Default::default() });
     }
     for features in variants {
         let kernels = Kernels::new(&r.ctx.device, features);

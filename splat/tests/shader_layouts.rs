@@ -65,4 +65,7 @@ fn kernel_local_constants_match_rust() {
     assert_eq!(get(&SORT_SCATTER, "KEYS_PER_THREAD") as u32, c::SORT_KEYS_PER_THREAD);
     assert_eq!(get(&SORT_SCATTER, "SORT_BLOCK") as u32, c::SORT_BLOCK);
     assert_eq!(get(&ISECT_ARGS, "SORT_BLOCK_KEYS") as u32, c::SORT_BLOCK);
+    for spec in [&splat::gpu::kernels::RASTERIZE_SUBGROUP, &splat::backward::RASTERIZE_BWD_SUBGROUP] {
+        assert_eq!(get(spec, "SG_BATCH") as u32, splat::gpu::SUBGROUP_WALK_BATCH, "{}", spec.file);
+    }
 }

@@ -117,6 +117,14 @@ pub const RASTERIZE: KernelSpec = KernelSpec {
     bindings: &[CAMERA, R, R, R, R, W, W, W],
 };
 
+/// [`RASTERIZE`]'s per-subgroup walk ([`crate::gpu::Rasterizer::Subgroup`]).
+pub const RASTERIZE_SUBGROUP: KernelSpec = KernelSpec {
+    file: "rasterize_subgroup.wgsl",
+    source: shader!("rasterize_subgroup.wgsl"),
+    entry: "rasterize",
+    bindings: RASTERIZE.bindings,
+};
+
 /// Arithmetic-peak probe used by `splat bench` (not part of rendering).
 pub const BENCH_FMA: KernelSpec = KernelSpec {
     file: "bench_fma.wgsl",
@@ -157,6 +165,7 @@ pub const FORWARD: &[&KernelSpec] = &[
     &SORT_SCATTER,
     &TILE_RANGES,
     &RASTERIZE,
+    &RASTERIZE_SUBGROUP,
     &SCATTER_ADD,
     &BENCH_FMA,
 ];
@@ -168,20 +177,22 @@ pub struct ShaderFeatures {
     pub float_atomics: bool,
     /// Subgroup operations are available (`#if SUBGROUPS` blocks; wgpu `Features::SUBGROUP`).
     pub subgroups: bool,
+    /// Which rasterizer kernels to build (a choice of file, not an `#if` flag).
+    pub rasterizer: crate::gpu::Rasterizer,
 }
 
 impl ShaderFeatures {
     /// Every combination, for validating all variants of every kernel.
     pub const ALL: [ShaderFeatures; 4] = [
-        ShaderFeatures { float_atomics: false, subgroups: false },
-        ShaderFeatures { float_atomics: true, subgroups: false },
-        ShaderFeatures { float_atomics: false, subgroups: true },
-        ShaderFeatures { float_atomics: true, subgroups: true },
+        ShaderFeatures { float_atomics: false, subgroups: false, rasterizer: crate::gpu::Rasterizer::Workgroup },
+        ShaderFeatures { float_atomics: true, subgroups: false, rasterizer: crate::gpu::Rasterizer::Workgroup },
+        ShaderFeatures { float_atomics: false, subgroups: true, rasterizer: crate::gpu::Rasterizer::Workgroup },
+        ShaderFeatures { float_atomics: true, subgroups: true, rasterizer: crate::gpu::Rasterizer::Workgroup },
     ];
 
     /// What `ctx`'s device was opened with.
     pub fn of(ctx: &crate::gpu::GpuContext) -> Self {
-        ShaderFeatures { float_atomics: ctx.float_atomics, subgroups: ctx.subgroups }
+        ShaderFeatures { float_atomics: ctx.float_atomics, subgroups: ctx.subgroups, rasterizer: ctx.rasterizer }
     }
 
     fn flag(&self, name: &str) -> Option<bool> {
@@ -433,7 +444,10 @@ impl Kernels {
             sort_histogram: make(&SORT_HISTOGRAM),
             sort_scatter: make(&SORT_SCATTER),
             tile_ranges: make(&TILE_RANGES),
-            rasterize: make(&RASTERIZE),
+            rasterize: make(match features.rasterizer {
+                crate::gpu::Rasterizer::Workgroup => &RASTERIZE,
+                crate::gpu::Rasterizer::Subgroup => &RASTERIZE_SUBGROUP,
+            }),
             scatter_add: make(&SCATTER_ADD),
             features,
         }

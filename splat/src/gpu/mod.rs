@@ -12,6 +12,59 @@ use thiserror::Error;
 pub const ADAPTER_ENV: &str = "SPLAT_ADAPTER";
 /// Set to turn subgroup operations off even where the adapter has them.
 pub const NO_SUBGROUPS_ENV: &str = "SPLAT_NO_SUBGROUPS";
+/// `workgroup` or `subgroup`: which rasterizer pair to use, overriding [`Rasterizer::choose`].
+pub const RASTERIZER_ENV: &str = "SPLAT_RASTERIZER";
+/// Gaussians a subgroup fetches per step in the per-subgroup walk (`SG_BATCH` in
+/// `shaders/rasterize_subgroup.wgsl` and `rasterize_bwd_subgroup.wgsl`); the walk needs
+/// subgroups at least this wide.
+pub const SUBGROUP_WALK_BATCH: u32 = 8;
+
+/// Which forward/backward rasterizer kernels a device runs. Both composite the same Gaussians
+/// in the same order with the same per-pixel arithmetic.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum Rasterizer {
+    /// gsplat's: each 16x16 workgroup loads 256-Gaussian batches into workgroup memory
+    /// (`rasterize.wgsl`, `rasterize_bwd.wgsl`). Right for GPUs.
+    #[default]
+    Workgroup,
+    /// Each subgroup walks the tile list on its own, fetching a Gaussian per lane and
+    /// broadcasting it (`rasterize_subgroup.wgsl`, `rasterize_bwd_subgroup.wgsl`): no
+    /// workgroup memory or barriers, which CPU drivers (lavapipe) emulate slowly.
+    Subgroup,
+}
+
+impl Rasterizer {
+    /// [`Rasterizer::Subgroup`] on a CPU adapter with subgroups of at least
+    /// [`SUBGROUP_WALK_BATCH`] lanes, [`Rasterizer::Workgroup`] otherwise; `SPLAT_RASTERIZER`
+    /// overrides (an error where the adapter cannot run the walk).
+    pub fn choose(info: &wgpu::AdapterInfo, subgroups: bool) -> Result<Self, GpuError> {
+        let walk_ok = subgroups && info.subgroup_min_size >= SUBGROUP_WALK_BATCH;
+        let wanted = std::env::var(RASTERIZER_ENV).ok();
+        match wanted.as_deref().map(str::trim) {
+            None | Some("") => Ok(if walk_ok && info.device_type == wgpu::DeviceType::Cpu {
+                Rasterizer::Subgroup
+            } else {
+                Rasterizer::Workgroup
+            }),
+            Some("workgroup") => Ok(Rasterizer::Workgroup),
+            Some("subgroup") if walk_ok => Ok(Rasterizer::Subgroup),
+            Some("subgroup") => Err(GpuError::BadSetting {
+                var: RASTERIZER_ENV,
+                value: "subgroup".into(),
+                why: format!(
+                    "adapter {} has {} (the walk needs subgroups of at least {SUBGROUP_WALK_BATCH} lanes)",
+                    describe(info),
+                    if subgroups { format!("subgroups of {} lanes at least", info.subgroup_min_size) } else { "no subgroups in use".into() }
+                ),
+            }),
+            Some(other) => Err(GpuError::BadSetting {
+                var: RASTERIZER_ENV,
+                value: other.into(),
+                why: "expected `workgroup` or `subgroup`".into(),
+            }),
+        }
+    }
+}
 /// Most workgroups per dispatch dimension guaranteed by WebGPU (`maxComputeWorkgroupsPerDimension`).
 pub const MAX_WORKGROUPS_PER_DIM: u32 = 65535;
 
@@ -26,6 +79,8 @@ pub enum GpuError {
     NoMatch { wanted: String, source_name: String, available: String },
     #[error("requesting a device from {adapter}: {source}")]
     Device { adapter: String, source: wgpu::RequestDeviceError },
+    #[error("{var}={value}: {why}")]
+    BadSetting { var: &'static str, value: String, why: String },
     #[error("{what} needs {needed} bytes in one storage binding; adapter {adapter} allows {limit}")]
     BindingTooLarge { what: String, needed: u64, limit: u64, adapter: String },
 }
@@ -43,6 +98,8 @@ pub struct GpuContext {
     /// then reduces over the subgroup before its workgroup atomics. `SPLAT_NO_SUBGROUPS=1`
     /// turns them off (to compare the two paths).
     pub subgroups: bool,
+    /// The rasterizer pair this device runs ([`Rasterizer::choose`]).
+    pub rasterizer: Rasterizer,
 }
 
 /// Short description of an adapter for lists and errors.
@@ -107,6 +164,7 @@ impl GpuContext {
             required_features |= wgpu::Features::SHADER_FLOAT32_ATOMIC;
         }
         let subgroups = adapter.features().contains(wgpu::Features::SUBGROUP) && std::env::var_os(NO_SUBGROUPS_ENV).is_none();
+        let rasterizer = Rasterizer::choose(&info, subgroups)?;
         if subgroups {
             required_features |= wgpu::Features::SUBGROUP;
         }
@@ -122,7 +180,16 @@ impl GpuContext {
             trace: wgpu::Trace::Off,
         }))
         .map_err(|source| GpuError::Device { adapter: describe(&info), source })?;
-        Ok(GpuContext { adapter, device, queue, info, float_atomics, subgroups })
+        Ok(GpuContext { adapter, device, queue, info, float_atomics, subgroups, rasterizer })
+    }
+
+    /// The adapter and the rasterizer pair its device runs, for logs and reports.
+    pub fn describe(&self) -> String {
+        let walk = match self.rasterizer {
+            Rasterizer::Workgroup => "workgroup",
+            Rasterizer::Subgroup => "subgroup",
+        };
+        format!("{}, {walk} rasterizer", describe(&self.info))
     }
 
     /// Fails with a clear message when `bytes` exceed the adapter's storage-binding limit.

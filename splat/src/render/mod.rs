@@ -375,6 +375,12 @@ pub struct Renderer {
 impl Renderer {
     pub fn new(ctx: GpuContext) -> Self {
         let features = crate::gpu::kernels::ShaderFeatures::of(&ctx);
+        Self::with_features(ctx, features)
+    }
+
+    /// A renderer whose kernels are built for `features` instead of what `ctx` was opened
+    /// with (to compare variants on one device; `features` must be ones the device has).
+    pub fn with_features(ctx: GpuContext, features: crate::gpu::kernels::ShaderFeatures) -> Self {
         let kernels = Kernels::new(&ctx.device, features);
         Renderer { ctx, kernels, frame: None }
     }

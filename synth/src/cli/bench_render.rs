@@ -87,7 +87,7 @@ pub fn run(args: &Args) -> Result<()> {
     let per_s = |d: std::time::Duration| views as f64 / d.as_secs_f64().max(1e-9);
     let total = t.render + t.prepare + t.write;
     let report = Report {
-        adapter: splat::gpu::describe(&maker.renderer.ctx.info),
+        adapter: maker.renderer.ctx.describe(),
         scene: setup.settings.scene.clone(),
         gaussians: setup.gaussians.len(),
         width: setup.settings.width,

@@ -238,7 +238,7 @@ pub fn run(args: &Args) -> Result<()> {
         seconds: outcome.seconds,
         seconds_per_step: outcome.seconds / outcome.steps_run.max(1) as f64,
         gaussians: outcome.gaussians.len(),
-        adapter: splat::gpu::describe(&renderer.ctx.info),
+        adapter: renderer.ctx.describe(),
         test: test_scores,
         train: train_scores,
         curve: outcome.curve,

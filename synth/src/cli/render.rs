@@ -329,7 +329,7 @@ pub fn run(args: &Args) -> Result<()> {
             rate(t.render),
             rate(t.prepare),
             rate(t.write),
-            splat::gpu::describe(&maker.renderer.ctx.info)
+            maker.renderer.ctx.describe()
         );
         if let Some(d) = render::median(depth_medians) {
             eprintln!("real frames: median over frames of the median |rendered - dataset depth| = {:.2} cm", d * 100.0);

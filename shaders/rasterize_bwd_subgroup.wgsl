@@ -1,0 +1,214 @@
+// Backward of rasterize_subgroup.wgsl, per-subgroup walk (the gradients of rasterize_bwd.wgsl,
+// gsplat rasterize_to_pixels_bwd, for CPU drivers; why: rasterize_subgroup.wgsl). Each
+// subgroup walks its pixels' part of the tile list back to front, SG_BATCH Gaussians per step
+// fetched one per lane and broadcast, recovers each pixel's transmittance from the final one,
+// sums each Gaussian's gradient over the subgroup (`subgroupAdd`, skipped where no pixel of
+// the subgroup is touched), and the lane that fetched the Gaussian adds the sums into the
+// global gradient buffer. No barrier, no workgroup memory.
+// Inputs: the forward's outputs and per-pixel state, and the loss gradient w.r.t. the planar
+// outputs (rgb [h][w][3], alpha [h][w], depth [h][w]). CPU twin: finite differences of
+// splat::reference::render (splat/tests/gpu_backward.rs).
+
+@group(0) @binding(0) var<uniform> camera: Camera;
+@group(0) @binding(1) var<storage, read> ranges: array<vec2<u32>>;    // [tiles]
+@group(0) @binding(2) var<storage, read> isect_ids: array<u32>;       // [m], tile-sorted
+@group(0) @binding(3) var<storage, read> projected: array<Projected>; // [n]
+@group(0) @binding(4) var<storage, read> colors: array<vec4<f32>>;    // [n]
+@group(0) @binding(5) var<storage, read> out_image: array<f32>;       // planar rgb, alpha, depth
+@group(0) @binding(6) var<storage, read> out_last: array<u32>;        // [h][w]
+@group(0) @binding(7) var<storage, read> out_final_t: array<f32>;     // [h][w]
+@group(0) @binding(8) var<storage, read> v_image: array<f32>;         // like out_image
+// Per Gaussian: d/d (x, y, conic a, b, c, opacity, r, g, b, depth).
+#if FLOAT_ATOMICS
+@group(0) @binding(9) var<storage, read_write> v_projected: array<atomic<f32>>; // [n][10]
+
+fn global_add(i: u32, v: f32) {
+    atomicAdd(&v_projected[i], v);
+}
+#else
+@group(0) @binding(9) var<storage, read_write> v_projected: array<atomic<u32>>; // [n][10]
+
+fn global_add(i: u32, v: f32) {
+    var old = atomicLoad(&v_projected[i]);
+    loop {
+        let r = atomicCompareExchangeWeak(&v_projected[i], old, bitcast<u32>(bitcast<f32>(old) + v));
+        if r.exchanged {
+            break;
+        }
+        old = r.old_value;
+    }
+}
+#endif
+
+// Gradient values per Gaussian (splat::render::backward::V_PROJECTED_STRIDE).
+const V_STRIDE: u32 = 10u;
+// Gaussians fetched per step, one per lane (as rasterize_subgroup.wgsl).
+const SG_BATCH: u32 = 8u;
+
+// What the backward walk carries per pixel: the forward's state and output gradients.
+struct PixelIn {
+    centre: vec2<f32>,
+    last: u32,
+    t_final: f32,
+    v_rgb: vec3<f32>,
+    v_alpha_out: f32,
+    v_depth_num: f32,
+    v_bg: f32,
+}
+
+// The walk's running state: T before the current Gaussian, and what lies behind it.
+struct Walk {
+    t: f32,
+    behind_rgb: vec3<f32>,
+    behind_z: f32,
+}
+
+// One pixel's gradient for one Gaussian: (x, y, a, b), (c, opacity, r, g), (b, depth).
+struct Step {
+    walk: Walk,
+    g_a: vec4<f32>,
+    g_b: vec4<f32>,
+    g_c: vec2<f32>,
+    contributes: bool,
+}
+
+// The step of the walk past the Gaussian at list position `pos` (same formulas as
+// rasterize_bwd.wgsl).
+fn pixel_grad(w0: Walk, px: PixelIn, xyo: vec4<f32>, conic: vec4<f32>, color: vec4<f32>, pos: u32) -> Step {
+    var r = Step(w0, vec4<f32>(0.0), vec4<f32>(0.0), vec2<f32>(0.0), false);
+    if pos >= px.last {
+        return r;
+    }
+    let d = xyo.xy - px.centre;
+    let sigma = 0.5 * (conic.x * d.x * d.x + conic.z * d.y * d.y) + conic.y * d.x * d.y;
+    let vis = exp(-sigma);
+    let raw = xyo.z * vis;
+    let alpha = min(ALPHA_MAX, raw);
+    if sigma < 0.0 || alpha < ALPHA_MIN {
+        return r;
+    }
+    r.contributes = true;
+    let ra = 1.0 / (1.0 - alpha);
+    let t = w0.t * ra;
+    let w = alpha * t;
+    let c = color.xyz;
+    let z = xyo.w;
+    let v_alpha = dot(c * t - w0.behind_rgb * ra, px.v_rgb)
+        + px.v_depth_num * (z * t - w0.behind_z * ra)
+        + (px.v_alpha_out - px.v_bg) * px.t_final * ra;
+    r.walk = Walk(t, w0.behind_rgb + c * w, w0.behind_z + z * w);
+    r.g_b.z = w * px.v_rgb.x;
+    r.g_b.w = w * px.v_rgb.y;
+    r.g_c.x = w * px.v_rgb.z;
+    r.g_c.y = w * px.v_depth_num;
+    if raw <= ALPHA_MAX {
+        // alpha = opacity exp(-sigma); the clamp has no gradient.
+        let v_sigma = -raw * v_alpha;
+        r.g_a = vec4<f32>(
+            v_sigma * (conic.x * d.x + conic.y * d.y),
+            v_sigma * (conic.y * d.x + conic.z * d.y),
+            0.5 * v_sigma * d.x * d.x,
+            v_sigma * d.x * d.y,
+        );
+        r.g_b.x = 0.5 * v_sigma * d.y * d.y;
+        r.g_b.y = vis * v_alpha;
+    }
+    return r;
+}
+
+// The subgroup's sums of one Gaussian's gradient, kept by the lane that fetched it.
+struct Sums {
+    a: vec4<f32>,
+    b: vec4<f32>,
+    c: vec2<f32>,
+}
+
+// Sums a step's gradients over the subgroup into lane `owner`'s `m`.
+fn reduce_into(m: Sums, r: Step, lane: u32, owner: u32) -> Sums {
+    var out = m;
+    if subgroupAny(r.contributes) {
+        let s_a = subgroupAdd(r.g_a);
+        let s_b = subgroupAdd(r.g_b);
+        let s_c = subgroupAdd(r.g_c);
+        if lane == owner {
+            out = Sums(s_a, s_b, s_c);
+        }
+    }
+    return out;
+}
+
+// A 1-D workgroup (row-major over the tile's pixels): subgroup builtins need one.
+@compute @workgroup_size(TILE_SIZE * TILE_SIZE)
+fn rasterize_bwd(@builtin(workgroup_id) wid: vec3<u32>,
+                 @builtin(subgroup_invocation_id) lane: u32,
+                 @builtin(local_invocation_index) lid: u32) {
+    let tile = wid.y * camera.tile_count.x + wid.x;
+    let pix = wid.xy * TILE_SIZE + vec2<u32>(lid % TILE_SIZE, lid / TILE_SIZE);
+    let inside = pix.x < camera.img_size.x && pix.y < camera.img_size.y;
+    let hw = camera.img_size.x * camera.img_size.y;
+    let p = pix.y * camera.img_size.x + pix.x;
+    let range = ranges[tile];
+
+    var px = PixelIn(vec2<f32>(pix) + vec2<f32>(0.5), 0u, 1.0, vec3<f32>(0.0), 0.0, 0.0, 0.0);
+    if inside {
+        px.last = out_last[p];
+        px.t_final = out_final_t[p];
+        px.v_rgb = vec3<f32>(v_image[3u * p], v_image[3u * p + 1u], v_image[3u * p + 2u]);
+        let alpha = 1.0 - px.t_final;
+        let v_depth = v_image[4u * hw + p];
+        px.v_alpha_out = v_image[3u * hw + p];
+        if alpha > 0.0 {
+            // depth = num / alpha: d/d num = v / alpha, d/d alpha = -v depth / alpha.
+            px.v_depth_num = v_depth / alpha;
+            px.v_alpha_out -= v_depth * out_image[4u * hw + p] / alpha;
+        }
+    }
+    px.v_bg = dot(px.v_rgb, camera.background);
+    var walk = Walk(px.t_final, vec3<f32>(0.0), 0.0);
+
+    var batch_end = range.x + subgroupMax(px.last);
+    while batch_end > range.x {
+        let batch_start = max(batch_end, range.x + SG_BATCH) - SG_BATCH;
+        let idx = batch_start + lane % SG_BATCH;
+        var g = 0u;
+        var xyo = vec4<f32>(0.0); // opacity 0 beyond the batch: never contributes
+        var conic = vec4<f32>(0.0);
+        var color = vec4<f32>(0.0);
+        if idx < batch_end {
+            g = isect_ids[idx];
+            let pr = projected[g];
+            xyo = vec4<f32>(pr.xy, pr.opacity, pr.depth);
+            conic = vec4<f32>(pr.conic, 0.0);
+            color = colors[g];
+        }
+        let pos = batch_start - range.x;
+        var m = Sums(vec4<f32>(0.0), vec4<f32>(0.0), vec2<f32>(0.0));
+        // Back to front through the step's Gaussians (lane indices must be constants).
+        var r: Step;
+        r = pixel_grad(walk, px, subgroupBroadcast(xyo, 7u), subgroupBroadcast(conic, 7u), subgroupBroadcast(color, 7u), pos + 7u);
+        walk = r.walk; m = reduce_into(m, r, lane, 7u);
+        r = pixel_grad(walk, px, subgroupBroadcast(xyo, 6u), subgroupBroadcast(conic, 6u), subgroupBroadcast(color, 6u), pos + 6u);
+        walk = r.walk; m = reduce_into(m, r, lane, 6u);
+        r = pixel_grad(walk, px, subgroupBroadcast(xyo, 5u), subgroupBroadcast(conic, 5u), subgroupBroadcast(color, 5u), pos + 5u);
+        walk = r.walk; m = reduce_into(m, r, lane, 5u);
+        r = pixel_grad(walk, px, subgroupBroadcast(xyo, 4u), subgroupBroadcast(conic, 4u), subgroupBroadcast(color, 4u), pos + 4u);
+        walk = r.walk; m = reduce_into(m, r, lane, 4u);
+        r = pixel_grad(walk, px, subgroupBroadcast(xyo, 3u), subgroupBroadcast(conic, 3u), subgroupBroadcast(color, 3u), pos + 3u);
+        walk = r.walk; m = reduce_into(m, r, lane, 3u);
+        r = pixel_grad(walk, px, subgroupBroadcast(xyo, 2u), subgroupBroadcast(conic, 2u), subgroupBroadcast(color, 2u), pos + 2u);
+        walk = r.walk; m = reduce_into(m, r, lane, 2u);
+        r = pixel_grad(walk, px, subgroupBroadcast(xyo, 1u), subgroupBroadcast(conic, 1u), subgroupBroadcast(color, 1u), pos + 1u);
+        walk = r.walk; m = reduce_into(m, r, lane, 1u);
+        r = pixel_grad(walk, px, subgroupBroadcast(xyo, 0u), subgroupBroadcast(conic, 0u), subgroupBroadcast(color, 0u), pos);
+        walk = r.walk; m = reduce_into(m, r, lane, 0u);
+        if lane < SG_BATCH && idx < batch_end {
+            let v = array<f32, 10>(m.a.x, m.a.y, m.a.z, m.a.w, m.b.x, m.b.y, m.b.z, m.b.w, m.c.x, m.c.y);
+            for (var j = 0u; j < V_STRIDE; j++) {
+                if v[j] != 0.0 {
+                    global_add(g * V_STRIDE + j, v[j]);
+                }
+            }
+        }
+        batch_end = batch_start;
+    }
+}
