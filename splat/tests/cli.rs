@@ -122,3 +122,46 @@ fn bad_input_names_the_file_and_writes_nothing() {
         assert!(!out_dir.exists(), "{needle}: output written despite the error");
     }
 }
+
+#[test]
+fn the_rasterizer_setting_is_checked_and_both_pairs_write_the_same_render() {
+    let dir = tempdir("rasterizer");
+    let (ply, _) = write_scene(&dir);
+    let cam_file = dir.join("cam.json");
+    std::fs::write(&cam_file, serde_json::to_string(&CameraRecord::from_camera(&default_camera(80, 60), None)).unwrap()).unwrap();
+    let render = |value: &str, out: &Path| {
+        splat_cmd()
+            .env("SPLAT_RASTERIZER", value)
+            .args(["render", "--ply"])
+            .arg(&ply)
+            .arg("--camera")
+            .arg(&cam_file)
+            .arg("--out")
+            .arg(out)
+            .output()
+            .unwrap()
+    };
+
+    let bogus = dir.join("bogus");
+    let out = render("bogus", &bogus);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("SPLAT_RASTERIZER=bogus"), "{err}");
+    assert!(!bogus.exists(), "output written despite the error");
+
+    let (workgroup, subgroup) = (dir.join("workgroup"), dir.join("subgroup"));
+    assert!(render("workgroup", &workgroup).status.success());
+    let out = render("subgroup", &subgroup);
+    if !out.status.success() {
+        // Only an adapter without subgroups of 8+ lanes may refuse, and it must say why.
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("needs subgroups of at least"), "{err}");
+        return;
+    }
+    let (_, _, a) = splat::output::read_exr_gray(&workgroup.join("depth.exr")).unwrap();
+    let (_, _, b) = splat::output::read_exr_gray(&subgroup.join("depth.exr")).unwrap();
+    let max = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+    assert!(max < 1e-4, "depth differs between the rasterizers by {max}");
+    let rgb = |d: &Path| image::open(d.join("rgb.png")).unwrap().to_rgb8().into_raw();
+    let levels = rgb(&workgroup).iter().zip(rgb(&subgroup)).map(|(&x, y)| (x as i32 - y as i32).abs()).max().unwrap();
+    assert!(levels <= 1, "rgb differs by {levels} levels");
+}
