@@ -9,7 +9,8 @@
 # trainer-large.json (the paper's Swin-V2-L GRLoc at 256x192: training step at batch 8 and
 # batch-1 inference, the figure the paper gives as 36.78 ms on an H200), trainer-nano.json (the
 # CPU default's network, for scale), splat.json (forward render per stage), splat-train.json
-# (one training iteration per stage). Each bench has its own time limit, so one that hangs
+# (one training iteration per stage), splat-walk.json (the forward with the per-subgroup walk
+# that CPU adapters use). Each bench has its own time limit, so one that hangs
 # (a cold kernel autotune, a driver fault) leaves the others' results; the device allows 10
 # minutes per command and 15 per session, the machine's start included.
 set -uo pipefail
@@ -65,4 +66,6 @@ bench 240 trainer-large "$bin/trainer" bench --backend "$backend" "${large[@]}" 
 bench 90 trainer-nano "$bin/trainer" bench --backend "$backend" "${nano[@]}" --json "$out/trainer-nano.json"
 bench 60 splat-forward "$bin/splat" bench "${splat_fwd[@]}" --json "$out/splat.json"
 bench 60 splat-train "$bin/splat" bench-train "${splat_train[@]}" --json "$out/splat-train.json"
+# The CPU adapters' per-subgroup walk on this GPU, for comparison (GPUs default to workgroup).
+SPLAT_RASTERIZER=subgroup bench 45 splat-forward-walk "$bin/splat" bench "${splat_fwd[@]}" --json "$out/splat-walk.json"
 ls -la "$out" | tee -a "$log"

@@ -1,10 +1,11 @@
 // Backward of rasterize_subgroup.wgsl, per-subgroup walk (the gradients of rasterize_bwd.wgsl,
 // gsplat rasterize_to_pixels_bwd, for CPU drivers; why: rasterize_subgroup.wgsl). Each
 // subgroup walks its pixels' part of the tile list back to front, SG_BATCH Gaussians per step
-// fetched one per lane and broadcast, recovers each pixel's transmittance from the final one,
-// sums each Gaussian's gradient over the subgroup (`subgroupAdd`, skipped where no pixel of
-// the subgroup is touched), and the lane that fetched the Gaussian adds the sums into the
-// global gradient buffer. No barrier, no workgroup memory.
+// fetched one per lane and broadcast, two pixels per lane (PIXELS_PER_LANE). It recovers each
+// pixel's transmittance from the final one, sums each Gaussian's gradient over the lane's
+// pixels and then the subgroup (`subgroupAdd`, skipped where no pixel of the subgroup is
+// touched), and the lane that fetched the Gaussian adds the sums into the global gradient
+// buffer. No barrier, no workgroup memory.
 // Inputs: the forward's outputs and per-pixel state, and the loss gradient w.r.t. the planar
 // outputs (rgb [h][w][3], alpha [h][w], depth [h][w]). CPU twin: finite differences of
 // splat::reference::render (splat/tests/gpu_backward.rs).
@@ -137,20 +138,15 @@ fn reduce_into(m: Sums, r: Step, lane: u32, owner: u32) -> Sums {
     return out;
 }
 
-// A 1-D workgroup (row-major over the tile's pixels): subgroup builtins need one.
-@compute @workgroup_size(TILE_SIZE * TILE_SIZE)
-fn rasterize_bwd(@builtin(workgroup_id) wid: vec3<u32>,
-                 @builtin(subgroup_invocation_id) lane: u32,
-                 @builtin(local_invocation_index) lid: u32) {
-    let tile = wid.y * camera.tile_count.x + wid.x;
-    let pix = wid.xy * TILE_SIZE + vec2<u32>(lid % TILE_SIZE, lid / TILE_SIZE);
-    let inside = pix.x < camera.img_size.x && pix.y < camera.img_size.y;
-    let hw = camera.img_size.x * camera.img_size.y;
-    let p = pix.y * camera.img_size.x + pix.x;
-    let range = ranges[tile];
+// Pixels per lane, as rasterize_subgroup.wgsl: (x, y) and (x, y + TILE_SIZE / 2).
+const PIXELS_PER_LANE: u32 = 2u;
 
+// A pixel's forward state and output gradients (a pixel outside the image takes nothing).
+fn pixel_in(pix: vec2<u32>) -> PixelIn {
     var px = PixelIn(vec2<f32>(pix) + vec2<f32>(0.5), 0u, 1.0, vec3<f32>(0.0), 0.0, 0.0, 0.0);
-    if inside {
+    if pix.x < camera.img_size.x && pix.y < camera.img_size.y {
+        let hw = camera.img_size.x * camera.img_size.y;
+        let p = pix.y * camera.img_size.x + pix.x;
         px.last = out_last[p];
         px.t_final = out_final_t[p];
         px.v_rgb = vec3<f32>(v_image[3u * p], v_image[3u * p + 1u], v_image[3u * p + 2u]);
@@ -164,9 +160,28 @@ fn rasterize_bwd(@builtin(workgroup_id) wid: vec3<u32>,
         }
     }
     px.v_bg = dot(px.v_rgb, camera.background);
-    var walk = Walk(px.t_final, vec3<f32>(0.0), 0.0);
+    return px;
+}
 
-    var batch_end = range.x + subgroupMax(px.last);
+// Both of a lane's pixels' steps, gradients summed.
+fn both(r: Step, s: Step) -> Step {
+    return Step(r.walk, r.g_a + s.g_a, r.g_b + s.g_b, r.g_c + s.g_c, r.contributes || s.contributes);
+}
+
+// A 1-D workgroup (row-major over the tile's top half): subgroup builtins need one.
+@compute @workgroup_size(TILE_SIZE * TILE_SIZE / PIXELS_PER_LANE)
+fn rasterize_bwd(@builtin(workgroup_id) wid: vec3<u32>,
+                 @builtin(subgroup_invocation_id) lane: u32,
+                 @builtin(local_invocation_index) lid: u32) {
+    let tile = wid.y * camera.tile_count.x + wid.x;
+    let pix_a = wid.xy * TILE_SIZE + vec2<u32>(lid % TILE_SIZE, lid / TILE_SIZE);
+    let px_a = pixel_in(pix_a);
+    let px_b = pixel_in(pix_a + vec2<u32>(0u, TILE_SIZE / PIXELS_PER_LANE));
+    let range = ranges[tile];
+    var walk_a = Walk(px_a.t_final, vec3<f32>(0.0), 0.0);
+    var walk_b = Walk(px_b.t_final, vec3<f32>(0.0), 0.0);
+
+    var batch_end = range.x + subgroupMax(max(px_a.last, px_b.last));
     while batch_end > range.x {
         let batch_start = max(batch_end, range.x + SG_BATCH) - SG_BATCH;
         let idx = batch_start + lane % SG_BATCH;
@@ -184,23 +199,86 @@ fn rasterize_bwd(@builtin(workgroup_id) wid: vec3<u32>,
         let pos = batch_start - range.x;
         var m = Sums(vec4<f32>(0.0), vec4<f32>(0.0), vec2<f32>(0.0));
         // Back to front through the step's Gaussians (lane indices must be constants).
-        var r: Step;
-        r = pixel_grad(walk, px, subgroupBroadcast(xyo, 7u), subgroupBroadcast(conic, 7u), subgroupBroadcast(color, 7u), pos + 7u);
-        walk = r.walk; m = reduce_into(m, r, lane, 7u);
-        r = pixel_grad(walk, px, subgroupBroadcast(xyo, 6u), subgroupBroadcast(conic, 6u), subgroupBroadcast(color, 6u), pos + 6u);
-        walk = r.walk; m = reduce_into(m, r, lane, 6u);
-        r = pixel_grad(walk, px, subgroupBroadcast(xyo, 5u), subgroupBroadcast(conic, 5u), subgroupBroadcast(color, 5u), pos + 5u);
-        walk = r.walk; m = reduce_into(m, r, lane, 5u);
-        r = pixel_grad(walk, px, subgroupBroadcast(xyo, 4u), subgroupBroadcast(conic, 4u), subgroupBroadcast(color, 4u), pos + 4u);
-        walk = r.walk; m = reduce_into(m, r, lane, 4u);
-        r = pixel_grad(walk, px, subgroupBroadcast(xyo, 3u), subgroupBroadcast(conic, 3u), subgroupBroadcast(color, 3u), pos + 3u);
-        walk = r.walk; m = reduce_into(m, r, lane, 3u);
-        r = pixel_grad(walk, px, subgroupBroadcast(xyo, 2u), subgroupBroadcast(conic, 2u), subgroupBroadcast(color, 2u), pos + 2u);
-        walk = r.walk; m = reduce_into(m, r, lane, 2u);
-        r = pixel_grad(walk, px, subgroupBroadcast(xyo, 1u), subgroupBroadcast(conic, 1u), subgroupBroadcast(color, 1u), pos + 1u);
-        walk = r.walk; m = reduce_into(m, r, lane, 1u);
-        r = pixel_grad(walk, px, subgroupBroadcast(xyo, 0u), subgroupBroadcast(conic, 0u), subgroupBroadcast(color, 0u), pos);
-        walk = r.walk; m = reduce_into(m, r, lane, 0u);
+        {
+            let x = subgroupBroadcast(xyo, 7u);
+            let q = subgroupBroadcast(conic, 7u);
+            let c = subgroupBroadcast(color, 7u);
+            let ra = pixel_grad(walk_a, px_a, x, q, c, pos + 7u);
+            let rb = pixel_grad(walk_b, px_b, x, q, c, pos + 7u);
+            walk_a = ra.walk;
+            walk_b = rb.walk;
+            m = reduce_into(m, both(ra, rb), lane, 7u);
+        }
+        {
+            let x = subgroupBroadcast(xyo, 6u);
+            let q = subgroupBroadcast(conic, 6u);
+            let c = subgroupBroadcast(color, 6u);
+            let ra = pixel_grad(walk_a, px_a, x, q, c, pos + 6u);
+            let rb = pixel_grad(walk_b, px_b, x, q, c, pos + 6u);
+            walk_a = ra.walk;
+            walk_b = rb.walk;
+            m = reduce_into(m, both(ra, rb), lane, 6u);
+        }
+        {
+            let x = subgroupBroadcast(xyo, 5u);
+            let q = subgroupBroadcast(conic, 5u);
+            let c = subgroupBroadcast(color, 5u);
+            let ra = pixel_grad(walk_a, px_a, x, q, c, pos + 5u);
+            let rb = pixel_grad(walk_b, px_b, x, q, c, pos + 5u);
+            walk_a = ra.walk;
+            walk_b = rb.walk;
+            m = reduce_into(m, both(ra, rb), lane, 5u);
+        }
+        {
+            let x = subgroupBroadcast(xyo, 4u);
+            let q = subgroupBroadcast(conic, 4u);
+            let c = subgroupBroadcast(color, 4u);
+            let ra = pixel_grad(walk_a, px_a, x, q, c, pos + 4u);
+            let rb = pixel_grad(walk_b, px_b, x, q, c, pos + 4u);
+            walk_a = ra.walk;
+            walk_b = rb.walk;
+            m = reduce_into(m, both(ra, rb), lane, 4u);
+        }
+        {
+            let x = subgroupBroadcast(xyo, 3u);
+            let q = subgroupBroadcast(conic, 3u);
+            let c = subgroupBroadcast(color, 3u);
+            let ra = pixel_grad(walk_a, px_a, x, q, c, pos + 3u);
+            let rb = pixel_grad(walk_b, px_b, x, q, c, pos + 3u);
+            walk_a = ra.walk;
+            walk_b = rb.walk;
+            m = reduce_into(m, both(ra, rb), lane, 3u);
+        }
+        {
+            let x = subgroupBroadcast(xyo, 2u);
+            let q = subgroupBroadcast(conic, 2u);
+            let c = subgroupBroadcast(color, 2u);
+            let ra = pixel_grad(walk_a, px_a, x, q, c, pos + 2u);
+            let rb = pixel_grad(walk_b, px_b, x, q, c, pos + 2u);
+            walk_a = ra.walk;
+            walk_b = rb.walk;
+            m = reduce_into(m, both(ra, rb), lane, 2u);
+        }
+        {
+            let x = subgroupBroadcast(xyo, 1u);
+            let q = subgroupBroadcast(conic, 1u);
+            let c = subgroupBroadcast(color, 1u);
+            let ra = pixel_grad(walk_a, px_a, x, q, c, pos + 1u);
+            let rb = pixel_grad(walk_b, px_b, x, q, c, pos + 1u);
+            walk_a = ra.walk;
+            walk_b = rb.walk;
+            m = reduce_into(m, both(ra, rb), lane, 1u);
+        }
+        {
+            let x = subgroupBroadcast(xyo, 0u);
+            let q = subgroupBroadcast(conic, 0u);
+            let c = subgroupBroadcast(color, 0u);
+            let ra = pixel_grad(walk_a, px_a, x, q, c, pos + 0u);
+            let rb = pixel_grad(walk_b, px_b, x, q, c, pos + 0u);
+            walk_a = ra.walk;
+            walk_b = rb.walk;
+            m = reduce_into(m, both(ra, rb), lane, 0u);
+        }
         if lane < SG_BATCH && idx < batch_end {
             let v = array<f32, 10>(m.a.x, m.a.y, m.a.z, m.a.w, m.b.x, m.b.y, m.b.z, m.b.w, m.c.x, m.c.y);
             for (var j = 0u; j < V_STRIDE; j++) {

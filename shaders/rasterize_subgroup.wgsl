@@ -2,10 +2,11 @@
 // rasterize_to_pixels_fwd) for CPU drivers. On lavapipe every workgroup-memory access is a
 // scalar loop over the SIMD lanes and every barrier a coroutine switch, so gsplat's
 // 256-Gaussian batches through workgroup memory cost more than the compositing itself
-// (session 16: 229 ms against 42 ms here, 10k Gaussians at 320x240). Instead each subgroup
+// (session 16: 232 ms against 30 ms here, 10k Gaussians at 320x240). Instead each subgroup
 // walks the tile's list on its own, SG_BATCH Gaussians per step: each lane fetches one from
 // the storage buffers and `subgroupBroadcast` (a register shuffle there) hands it to the
-// others. A subgroup stops once its own pixels are saturated; no barrier, no workgroup memory.
+// others, and each lane composites two pixels with it (PIXELS_PER_LANE). A subgroup stops once
+// its own pixels are saturated; no barrier, no workgroup memory.
 // Needs subgroups of at least SG_BATCH lanes (splat::gpu::SUBGROUP_WALK_BATCH).
 // CPU twin: splat::reference::render.
 
@@ -63,19 +64,49 @@ fn composite(s: Pixel, centre: vec2<f32>, xyo: vec4<f32>, conic: vec4<f32>, colo
     return r;
 }
 
-// A 1-D workgroup (row-major over the tile's pixels): subgroup builtins need one.
-@compute @workgroup_size(TILE_SIZE * TILE_SIZE)
+// Pixels per lane: a lane composites pixels (x, y) and (x, y + TILE_SIZE / 2) of its tile, so
+// each fetched and broadcast Gaussian serves twice the pixels (1.4-1.6x faster than one pixel
+// per lane on lavapipe, session 16).
+const PIXELS_PER_LANE: u32 = 2u;
+
+// Writes a pixel's outputs (nothing for a pixel outside the image).
+fn write_pixel(pix: vec2<u32>, s: Pixel) {
+    if pix.x >= camera.img_size.x || pix.y >= camera.img_size.y {
+        return;
+    }
+    let hw = camera.img_size.x * camera.img_size.y;
+    let p = pix.y * camera.img_size.x + pix.x;
+    let color = s.rgb + s.transmittance * camera.background;
+    out_image[3u * p] = color.x;
+    out_image[3u * p + 1u] = color.y;
+    out_image[3u * p + 2u] = color.z;
+    let alpha = 1.0 - s.transmittance;
+    out_image[3u * hw + p] = alpha;
+    out_image[4u * hw + p] = select(0.0, s.depth_acc / alpha, alpha > 0.0);
+    out_last[p] = s.last;
+    out_final_t[p] = s.transmittance;
+}
+
+// A pixel before any Gaussian; one outside the image starts done.
+fn pixel_start(pix: vec2<u32>) -> Pixel {
+    return Pixel(1.0, vec3<f32>(0.0), 0.0, 0u, pix.x >= camera.img_size.x || pix.y >= camera.img_size.y);
+}
+
+// A 1-D workgroup (row-major over the tile's top half): subgroup builtins need one.
+@compute @workgroup_size(TILE_SIZE * TILE_SIZE / PIXELS_PER_LANE)
 fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(subgroup_invocation_id) lane: u32,
              @builtin(local_invocation_index) lid: u32) {
     let tile = wid.y * camera.tile_count.x + wid.x;
-    let pix = wid.xy * TILE_SIZE + vec2<u32>(lid % TILE_SIZE, lid / TILE_SIZE);
-    let inside = pix.x < camera.img_size.x && pix.y < camera.img_size.y;
-    let centre = vec2<f32>(pix) + vec2<f32>(0.5);
+    let pix_a = wid.xy * TILE_SIZE + vec2<u32>(lid % TILE_SIZE, lid / TILE_SIZE);
+    let pix_b = pix_a + vec2<u32>(0u, TILE_SIZE / PIXELS_PER_LANE);
+    let centre_a = vec2<f32>(pix_a) + vec2<f32>(0.5);
+    let centre_b = vec2<f32>(pix_b) + vec2<f32>(0.5);
     let range = ranges[tile];
 
-    var s = Pixel(1.0, vec3<f32>(0.0), 0.0, 0u, !inside);
+    var a = pixel_start(pix_a);
+    var b = pixel_start(pix_b);
     for (var base = range.x; base < range.y; base += SG_BATCH) {
-        if subgroupAll(s.done) {
+        if subgroupAll(a.done && b.done) {
             break;
         }
         // Opacity 0 past the list's end: never composited.
@@ -91,27 +122,63 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(subgroup_invocation
             color = colors[g];
         }
         let pos = base - range.x;
-        s = composite(s, centre, subgroupBroadcast(xyo, 0u), subgroupBroadcast(conic, 0u), subgroupBroadcast(color, 0u), pos + 1u);
-        s = composite(s, centre, subgroupBroadcast(xyo, 1u), subgroupBroadcast(conic, 1u), subgroupBroadcast(color, 1u), pos + 2u);
-        s = composite(s, centre, subgroupBroadcast(xyo, 2u), subgroupBroadcast(conic, 2u), subgroupBroadcast(color, 2u), pos + 3u);
-        s = composite(s, centre, subgroupBroadcast(xyo, 3u), subgroupBroadcast(conic, 3u), subgroupBroadcast(color, 3u), pos + 4u);
-        s = composite(s, centre, subgroupBroadcast(xyo, 4u), subgroupBroadcast(conic, 4u), subgroupBroadcast(color, 4u), pos + 5u);
-        s = composite(s, centre, subgroupBroadcast(xyo, 5u), subgroupBroadcast(conic, 5u), subgroupBroadcast(color, 5u), pos + 6u);
-        s = composite(s, centre, subgroupBroadcast(xyo, 6u), subgroupBroadcast(conic, 6u), subgroupBroadcast(color, 6u), pos + 7u);
-        s = composite(s, centre, subgroupBroadcast(xyo, 7u), subgroupBroadcast(conic, 7u), subgroupBroadcast(color, 7u), pos + 8u);
+        {
+            let x = subgroupBroadcast(xyo, 0u);
+            let q = subgroupBroadcast(conic, 0u);
+            let c = subgroupBroadcast(color, 0u);
+            a = composite(a, centre_a, x, q, c, pos + 1u);
+            b = composite(b, centre_b, x, q, c, pos + 1u);
+        }
+        {
+            let x = subgroupBroadcast(xyo, 1u);
+            let q = subgroupBroadcast(conic, 1u);
+            let c = subgroupBroadcast(color, 1u);
+            a = composite(a, centre_a, x, q, c, pos + 2u);
+            b = composite(b, centre_b, x, q, c, pos + 2u);
+        }
+        {
+            let x = subgroupBroadcast(xyo, 2u);
+            let q = subgroupBroadcast(conic, 2u);
+            let c = subgroupBroadcast(color, 2u);
+            a = composite(a, centre_a, x, q, c, pos + 3u);
+            b = composite(b, centre_b, x, q, c, pos + 3u);
+        }
+        {
+            let x = subgroupBroadcast(xyo, 3u);
+            let q = subgroupBroadcast(conic, 3u);
+            let c = subgroupBroadcast(color, 3u);
+            a = composite(a, centre_a, x, q, c, pos + 4u);
+            b = composite(b, centre_b, x, q, c, pos + 4u);
+        }
+        {
+            let x = subgroupBroadcast(xyo, 4u);
+            let q = subgroupBroadcast(conic, 4u);
+            let c = subgroupBroadcast(color, 4u);
+            a = composite(a, centre_a, x, q, c, pos + 5u);
+            b = composite(b, centre_b, x, q, c, pos + 5u);
+        }
+        {
+            let x = subgroupBroadcast(xyo, 5u);
+            let q = subgroupBroadcast(conic, 5u);
+            let c = subgroupBroadcast(color, 5u);
+            a = composite(a, centre_a, x, q, c, pos + 6u);
+            b = composite(b, centre_b, x, q, c, pos + 6u);
+        }
+        {
+            let x = subgroupBroadcast(xyo, 6u);
+            let q = subgroupBroadcast(conic, 6u);
+            let c = subgroupBroadcast(color, 6u);
+            a = composite(a, centre_a, x, q, c, pos + 7u);
+            b = composite(b, centre_b, x, q, c, pos + 7u);
+        }
+        {
+            let x = subgroupBroadcast(xyo, 7u);
+            let q = subgroupBroadcast(conic, 7u);
+            let c = subgroupBroadcast(color, 7u);
+            a = composite(a, centre_a, x, q, c, pos + 8u);
+            b = composite(b, centre_b, x, q, c, pos + 8u);
+        }
     }
-
-    if inside {
-        let hw = camera.img_size.x * camera.img_size.y;
-        let p = pix.y * camera.img_size.x + pix.x;
-        let color = s.rgb + s.transmittance * camera.background;
-        out_image[3u * p] = color.x;
-        out_image[3u * p + 1u] = color.y;
-        out_image[3u * p + 2u] = color.z;
-        let alpha = 1.0 - s.transmittance;
-        out_image[3u * hw + p] = alpha;
-        out_image[4u * hw + p] = select(0.0, s.depth_acc / alpha, alpha > 0.0);
-        out_last[p] = s.last;
-        out_final_t[p] = s.transmittance;
-    }
+    write_pixel(pix_a, a);
+    write_pixel(pix_b, b);
 }
