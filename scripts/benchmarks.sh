@@ -2,7 +2,7 @@
 # Regenerates the measured section of BENCHMARKS.md (between the BEGIN/END markers; the
 # hand-written readings around it stay) on this machine:
 #
-#   scripts/benchmarks.sh            # everything, ~55 min (estimated) on 2 CPU cores with lavapipe (the
+#   scripts/benchmarks.sh            # everything, ~30 min on 2 CPU cores with lavapipe (the
 #                                    # pipeline most of it; its finished stages are reused)
 #
 # 1. the whole pipeline on the procedural scene (scripts/pipeline.sh, per-stage seconds), whose
