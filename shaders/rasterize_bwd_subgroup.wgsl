@@ -168,6 +168,21 @@ fn both(r: Step, s: Step) -> Step {
     return Step(r.walk, r.g_a + s.g_a, r.g_b + s.g_b, r.g_c + s.g_c, r.contributes || s.contributes);
 }
 
+// The walk of a lane's two pixels and the sums it holds for the step's Gaussians.
+struct PairWalk {
+    a: Walk,
+    b: Walk,
+    m: Sums,
+}
+
+// Both pixels' steps past the broadcast Gaussian at list position `pos`, fetched by lane `owner`.
+fn step_pair(w: PairWalk, px_a: PixelIn, px_b: PixelIn, xyo: vec4<f32>, conic: vec4<f32>, color: vec4<f32>,
+             pos: u32, lane: u32, owner: u32) -> PairWalk {
+    let ra = pixel_grad(w.a, px_a, xyo, conic, color, pos);
+    let rb = pixel_grad(w.b, px_b, xyo, conic, color, pos);
+    return PairWalk(ra.walk, rb.walk, reduce_into(w.m, both(ra, rb), lane, owner));
+}
+
 // A 1-D workgroup (row-major over the tile's top half): subgroup builtins need one.
 @compute @workgroup_size(TILE_SIZE * TILE_SIZE / PIXELS_PER_LANE)
 fn rasterize_bwd(@builtin(workgroup_id) wid: vec3<u32>,
@@ -178,8 +193,8 @@ fn rasterize_bwd(@builtin(workgroup_id) wid: vec3<u32>,
     let px_a = pixel_in(pix_a);
     let px_b = pixel_in(pix_a + vec2<u32>(0u, TILE_SIZE / PIXELS_PER_LANE));
     let range = ranges[tile];
-    var walk_a = Walk(px_a.t_final, vec3<f32>(0.0), 0.0);
-    var walk_b = Walk(px_b.t_final, vec3<f32>(0.0), 0.0);
+    var w = PairWalk(Walk(px_a.t_final, vec3<f32>(0.0), 0.0), Walk(px_b.t_final, vec3<f32>(0.0), 0.0),
+                     Sums(vec4<f32>(0.0), vec4<f32>(0.0), vec2<f32>(0.0)));
 
     var batch_end = range.x + subgroupMax(max(px_a.last, px_b.last));
     while batch_end > range.x {
@@ -197,89 +212,18 @@ fn rasterize_bwd(@builtin(workgroup_id) wid: vec3<u32>,
             color = colors[g];
         }
         let pos = batch_start - range.x;
-        var m = Sums(vec4<f32>(0.0), vec4<f32>(0.0), vec2<f32>(0.0));
+        w.m = Sums(vec4<f32>(0.0), vec4<f32>(0.0), vec2<f32>(0.0));
         // Back to front through the step's Gaussians (lane indices must be constants).
-        {
-            let x = subgroupBroadcast(xyo, 7u);
-            let q = subgroupBroadcast(conic, 7u);
-            let c = subgroupBroadcast(color, 7u);
-            let ra = pixel_grad(walk_a, px_a, x, q, c, pos + 7u);
-            let rb = pixel_grad(walk_b, px_b, x, q, c, pos + 7u);
-            walk_a = ra.walk;
-            walk_b = rb.walk;
-            m = reduce_into(m, both(ra, rb), lane, 7u);
-        }
-        {
-            let x = subgroupBroadcast(xyo, 6u);
-            let q = subgroupBroadcast(conic, 6u);
-            let c = subgroupBroadcast(color, 6u);
-            let ra = pixel_grad(walk_a, px_a, x, q, c, pos + 6u);
-            let rb = pixel_grad(walk_b, px_b, x, q, c, pos + 6u);
-            walk_a = ra.walk;
-            walk_b = rb.walk;
-            m = reduce_into(m, both(ra, rb), lane, 6u);
-        }
-        {
-            let x = subgroupBroadcast(xyo, 5u);
-            let q = subgroupBroadcast(conic, 5u);
-            let c = subgroupBroadcast(color, 5u);
-            let ra = pixel_grad(walk_a, px_a, x, q, c, pos + 5u);
-            let rb = pixel_grad(walk_b, px_b, x, q, c, pos + 5u);
-            walk_a = ra.walk;
-            walk_b = rb.walk;
-            m = reduce_into(m, both(ra, rb), lane, 5u);
-        }
-        {
-            let x = subgroupBroadcast(xyo, 4u);
-            let q = subgroupBroadcast(conic, 4u);
-            let c = subgroupBroadcast(color, 4u);
-            let ra = pixel_grad(walk_a, px_a, x, q, c, pos + 4u);
-            let rb = pixel_grad(walk_b, px_b, x, q, c, pos + 4u);
-            walk_a = ra.walk;
-            walk_b = rb.walk;
-            m = reduce_into(m, both(ra, rb), lane, 4u);
-        }
-        {
-            let x = subgroupBroadcast(xyo, 3u);
-            let q = subgroupBroadcast(conic, 3u);
-            let c = subgroupBroadcast(color, 3u);
-            let ra = pixel_grad(walk_a, px_a, x, q, c, pos + 3u);
-            let rb = pixel_grad(walk_b, px_b, x, q, c, pos + 3u);
-            walk_a = ra.walk;
-            walk_b = rb.walk;
-            m = reduce_into(m, both(ra, rb), lane, 3u);
-        }
-        {
-            let x = subgroupBroadcast(xyo, 2u);
-            let q = subgroupBroadcast(conic, 2u);
-            let c = subgroupBroadcast(color, 2u);
-            let ra = pixel_grad(walk_a, px_a, x, q, c, pos + 2u);
-            let rb = pixel_grad(walk_b, px_b, x, q, c, pos + 2u);
-            walk_a = ra.walk;
-            walk_b = rb.walk;
-            m = reduce_into(m, both(ra, rb), lane, 2u);
-        }
-        {
-            let x = subgroupBroadcast(xyo, 1u);
-            let q = subgroupBroadcast(conic, 1u);
-            let c = subgroupBroadcast(color, 1u);
-            let ra = pixel_grad(walk_a, px_a, x, q, c, pos + 1u);
-            let rb = pixel_grad(walk_b, px_b, x, q, c, pos + 1u);
-            walk_a = ra.walk;
-            walk_b = rb.walk;
-            m = reduce_into(m, both(ra, rb), lane, 1u);
-        }
-        {
-            let x = subgroupBroadcast(xyo, 0u);
-            let q = subgroupBroadcast(conic, 0u);
-            let c = subgroupBroadcast(color, 0u);
-            let ra = pixel_grad(walk_a, px_a, x, q, c, pos + 0u);
-            let rb = pixel_grad(walk_b, px_b, x, q, c, pos + 0u);
-            walk_a = ra.walk;
-            walk_b = rb.walk;
-            m = reduce_into(m, both(ra, rb), lane, 0u);
-        }
+        w = step_pair(w, px_a, px_b, subgroupBroadcast(xyo, 7u), subgroupBroadcast(conic, 7u), subgroupBroadcast(color, 7u), pos + 7u, lane, 7u);
+        w = step_pair(w, px_a, px_b, subgroupBroadcast(xyo, 6u), subgroupBroadcast(conic, 6u), subgroupBroadcast(color, 6u), pos + 6u, lane, 6u);
+        w = step_pair(w, px_a, px_b, subgroupBroadcast(xyo, 5u), subgroupBroadcast(conic, 5u), subgroupBroadcast(color, 5u), pos + 5u, lane, 5u);
+        w = step_pair(w, px_a, px_b, subgroupBroadcast(xyo, 4u), subgroupBroadcast(conic, 4u), subgroupBroadcast(color, 4u), pos + 4u, lane, 4u);
+        w = step_pair(w, px_a, px_b, subgroupBroadcast(xyo, 3u), subgroupBroadcast(conic, 3u), subgroupBroadcast(color, 3u), pos + 3u, lane, 3u);
+        w = step_pair(w, px_a, px_b, subgroupBroadcast(xyo, 2u), subgroupBroadcast(conic, 2u), subgroupBroadcast(color, 2u), pos + 2u, lane, 2u);
+        w = step_pair(w, px_a, px_b, subgroupBroadcast(xyo, 1u), subgroupBroadcast(conic, 1u), subgroupBroadcast(color, 1u), pos + 1u, lane, 1u);
+        w = step_pair(w, px_a, px_b, subgroupBroadcast(xyo, 0u), subgroupBroadcast(conic, 0u), subgroupBroadcast(color, 0u), pos, lane, 0u);
         if lane < SG_BATCH && idx < batch_end {
+            let m = w.m;
             let v = array<f32, 10>(m.a.x, m.a.y, m.a.z, m.a.w, m.b.x, m.b.y, m.b.z, m.b.w, m.c.x, m.c.y);
             for (var j = 0u; j < V_STRIDE; j++) {
                 if v[j] != 0.0 {

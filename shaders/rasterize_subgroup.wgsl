@@ -92,6 +92,18 @@ fn pixel_start(pix: vec2<u32>) -> Pixel {
     return Pixel(1.0, vec3<f32>(0.0), 0.0, 0u, pix.x >= camera.img_size.x || pix.y >= camera.img_size.y);
 }
 
+// A lane's two pixels.
+struct Pair {
+    a: Pixel,
+    b: Pixel,
+}
+
+// Composites one broadcast Gaussian into both of a lane's pixels.
+fn composite_pair(s: Pair, centre_a: vec2<f32>, centre_b: vec2<f32>, xyo: vec4<f32>, conic: vec4<f32>,
+                  color: vec4<f32>, pos: u32) -> Pair {
+    return Pair(composite(s.a, centre_a, xyo, conic, color, pos), composite(s.b, centre_b, xyo, conic, color, pos));
+}
+
 // A 1-D workgroup (row-major over the tile's top half): subgroup builtins need one.
 @compute @workgroup_size(TILE_SIZE * TILE_SIZE / PIXELS_PER_LANE)
 fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(subgroup_invocation_id) lane: u32,
@@ -103,10 +115,9 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(subgroup_invocation
     let centre_b = vec2<f32>(pix_b) + vec2<f32>(0.5);
     let range = ranges[tile];
 
-    var a = pixel_start(pix_a);
-    var b = pixel_start(pix_b);
+    var s = Pair(pixel_start(pix_a), pixel_start(pix_b));
     for (var base = range.x; base < range.y; base += SG_BATCH) {
-        if subgroupAll(a.done && b.done) {
+        if subgroupAll(s.a.done && s.b.done) {
             break;
         }
         // Opacity 0 past the list's end: never composited.
@@ -122,63 +133,15 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(subgroup_invocation
             color = colors[g];
         }
         let pos = base - range.x;
-        {
-            let x = subgroupBroadcast(xyo, 0u);
-            let q = subgroupBroadcast(conic, 0u);
-            let c = subgroupBroadcast(color, 0u);
-            a = composite(a, centre_a, x, q, c, pos + 1u);
-            b = composite(b, centre_b, x, q, c, pos + 1u);
-        }
-        {
-            let x = subgroupBroadcast(xyo, 1u);
-            let q = subgroupBroadcast(conic, 1u);
-            let c = subgroupBroadcast(color, 1u);
-            a = composite(a, centre_a, x, q, c, pos + 2u);
-            b = composite(b, centre_b, x, q, c, pos + 2u);
-        }
-        {
-            let x = subgroupBroadcast(xyo, 2u);
-            let q = subgroupBroadcast(conic, 2u);
-            let c = subgroupBroadcast(color, 2u);
-            a = composite(a, centre_a, x, q, c, pos + 3u);
-            b = composite(b, centre_b, x, q, c, pos + 3u);
-        }
-        {
-            let x = subgroupBroadcast(xyo, 3u);
-            let q = subgroupBroadcast(conic, 3u);
-            let c = subgroupBroadcast(color, 3u);
-            a = composite(a, centre_a, x, q, c, pos + 4u);
-            b = composite(b, centre_b, x, q, c, pos + 4u);
-        }
-        {
-            let x = subgroupBroadcast(xyo, 4u);
-            let q = subgroupBroadcast(conic, 4u);
-            let c = subgroupBroadcast(color, 4u);
-            a = composite(a, centre_a, x, q, c, pos + 5u);
-            b = composite(b, centre_b, x, q, c, pos + 5u);
-        }
-        {
-            let x = subgroupBroadcast(xyo, 5u);
-            let q = subgroupBroadcast(conic, 5u);
-            let c = subgroupBroadcast(color, 5u);
-            a = composite(a, centre_a, x, q, c, pos + 6u);
-            b = composite(b, centre_b, x, q, c, pos + 6u);
-        }
-        {
-            let x = subgroupBroadcast(xyo, 6u);
-            let q = subgroupBroadcast(conic, 6u);
-            let c = subgroupBroadcast(color, 6u);
-            a = composite(a, centre_a, x, q, c, pos + 7u);
-            b = composite(b, centre_b, x, q, c, pos + 7u);
-        }
-        {
-            let x = subgroupBroadcast(xyo, 7u);
-            let q = subgroupBroadcast(conic, 7u);
-            let c = subgroupBroadcast(color, 7u);
-            a = composite(a, centre_a, x, q, c, pos + 8u);
-            b = composite(b, centre_b, x, q, c, pos + 8u);
-        }
+        s = composite_pair(s, centre_a, centre_b, subgroupBroadcast(xyo, 0u), subgroupBroadcast(conic, 0u), subgroupBroadcast(color, 0u), pos + 1u);
+        s = composite_pair(s, centre_a, centre_b, subgroupBroadcast(xyo, 1u), subgroupBroadcast(conic, 1u), subgroupBroadcast(color, 1u), pos + 2u);
+        s = composite_pair(s, centre_a, centre_b, subgroupBroadcast(xyo, 2u), subgroupBroadcast(conic, 2u), subgroupBroadcast(color, 2u), pos + 3u);
+        s = composite_pair(s, centre_a, centre_b, subgroupBroadcast(xyo, 3u), subgroupBroadcast(conic, 3u), subgroupBroadcast(color, 3u), pos + 4u);
+        s = composite_pair(s, centre_a, centre_b, subgroupBroadcast(xyo, 4u), subgroupBroadcast(conic, 4u), subgroupBroadcast(color, 4u), pos + 5u);
+        s = composite_pair(s, centre_a, centre_b, subgroupBroadcast(xyo, 5u), subgroupBroadcast(conic, 5u), subgroupBroadcast(color, 5u), pos + 6u);
+        s = composite_pair(s, centre_a, centre_b, subgroupBroadcast(xyo, 6u), subgroupBroadcast(conic, 6u), subgroupBroadcast(color, 6u), pos + 7u);
+        s = composite_pair(s, centre_a, centre_b, subgroupBroadcast(xyo, 7u), subgroupBroadcast(conic, 7u), subgroupBroadcast(color, 7u), pos + 8u);
     }
-    write_pixel(pix_a, a);
-    write_pixel(pix_b, b);
+    write_pixel(pix_a, s.a);
+    write_pixel(pix_b, s.b);
 }
