@@ -182,7 +182,8 @@ pub struct ShaderFeatures {
 }
 
 impl ShaderFeatures {
-    /// Every combination, for validating all variants of every kernel.
+    /// Every combination of the `#if` flags, for validating all variants of every kernel (the
+    /// rasterizer is a choice of file: each file has its own spec in the registry).
     pub const ALL: [ShaderFeatures; 4] = [
         ShaderFeatures { float_atomics: false, subgroups: false, rasterizer: crate::gpu::Rasterizer::Workgroup },
         ShaderFeatures { float_atomics: true, subgroups: false, rasterizer: crate::gpu::Rasterizer::Workgroup },
