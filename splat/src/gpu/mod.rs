@@ -34,34 +34,37 @@ pub enum Rasterizer {
 }
 
 impl Rasterizer {
+    /// Both pairs, as `SPLAT_RASTERIZER` names them.
+    pub const ALL: [Rasterizer; 2] = [Rasterizer::Workgroup, Rasterizer::Subgroup];
+
+    /// The pair's name in `SPLAT_RASTERIZER` and in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Rasterizer::Workgroup => "workgroup",
+            Rasterizer::Subgroup => "subgroup",
+        }
+    }
+
     /// [`Rasterizer::Subgroup`] on a CPU adapter with subgroups of at least
     /// [`SUBGROUP_WALK_BATCH`] lanes, [`Rasterizer::Workgroup`] otherwise; `SPLAT_RASTERIZER`
     /// overrides (an error where the adapter cannot run the walk).
     pub fn choose(info: &wgpu::AdapterInfo, subgroups: bool) -> Result<Self, GpuError> {
         let walk_ok = subgroups && info.subgroup_min_size >= SUBGROUP_WALK_BATCH;
         let wanted = std::env::var(RASTERIZER_ENV).ok();
-        match wanted.as_deref().map(str::trim) {
-            None | Some("") => Ok(if walk_ok && info.device_type == wgpu::DeviceType::Cpu {
-                Rasterizer::Subgroup
-            } else {
-                Rasterizer::Workgroup
-            }),
-            Some("workgroup") => Ok(Rasterizer::Workgroup),
-            Some("subgroup") if walk_ok => Ok(Rasterizer::Subgroup),
-            Some("subgroup") => Err(GpuError::BadSetting {
-                var: RASTERIZER_ENV,
-                value: "subgroup".into(),
-                why: format!(
-                    "adapter {} has {} (the walk needs subgroups of at least {SUBGROUP_WALK_BATCH} lanes)",
-                    describe(info),
-                    if subgroups { format!("subgroups of {} lanes at least", info.subgroup_min_size) } else { "no subgroups in use".into() }
-                ),
-            }),
-            Some(other) => Err(GpuError::BadSetting {
-                var: RASTERIZER_ENV,
-                value: other.into(),
-                why: "expected `workgroup` or `subgroup`".into(),
-            }),
+        let wanted = wanted.as_deref().map(str::trim).filter(|w| !w.is_empty());
+        let Some(wanted) = wanted else {
+            let cpu = info.device_type == wgpu::DeviceType::Cpu;
+            return Ok(if walk_ok && cpu { Rasterizer::Subgroup } else { Rasterizer::Workgroup });
+        };
+        let bad = |why: String| GpuError::BadSetting { var: RASTERIZER_ENV, value: wanted.into(), why };
+        match Self::ALL.into_iter().find(|r| r.name() == wanted) {
+            Some(Rasterizer::Subgroup) if !walk_ok => Err(bad(format!(
+                "adapter {} has {} (the walk needs subgroups of at least {SUBGROUP_WALK_BATCH} lanes)",
+                describe(info),
+                if subgroups { format!("subgroups of {} lanes at least", info.subgroup_min_size) } else { "no subgroups in use".into() }
+            ))),
+            Some(r) => Ok(r),
+            None => Err(bad(format!("expected one of {}", Self::ALL.map(Rasterizer::name).join(", ")))),
         }
     }
 }
@@ -185,11 +188,7 @@ impl GpuContext {
 
     /// The adapter and the rasterizer pair its device runs, for logs and reports.
     pub fn describe(&self) -> String {
-        let walk = match self.rasterizer {
-            Rasterizer::Workgroup => "workgroup",
-            Rasterizer::Subgroup => "subgroup",
-        };
-        format!("{}, {walk} rasterizer", describe(&self.info))
+        format!("{}, {} rasterizer", describe(&self.info), self.rasterizer.name())
     }
 
     /// Fails with a clear message when `bytes` exceed the adapter's storage-binding limit.
