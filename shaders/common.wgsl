@@ -22,6 +22,9 @@ const FOV_CLAMP_MARGIN: f32 = 0.3;
 const EIGEN_DISCRIMINANT_MIN: f32 = 0.01;
 // Threads per workgroup of the 1-D kernels; the scan and sort block size.
 const WG_SIZE: u32 = 256u;
+// Pixels each loss-kernel thread blurs along its pass's direction (loss_*.wgsl): each input
+// pixel of the run's window is then loaded once for all of them.
+const LOSS_RUN: u32 = 4u;
 // Key bits consumed per radix-sort pass and the resulting bucket count.
 const RADIX_BITS: u32 = 4u;
 const RADIX_BUCKETS: u32 = 16u;
@@ -67,7 +70,7 @@ struct IsectParams {
 struct LossParams {
     width: u32,
     height: u32,
-    // Workgroups of the per-pixel passes (partial sums in `group_sums`).
+    // Workgroups of the vertical passes (loss_ssim's partial sums in `group_sums`).
     num_groups: u32,
     // 1 when a target depth buffer is bound.
     has_depth: u32,

@@ -4,8 +4,12 @@
 // (one thread each: WG_SIZE per workgroup; radix-sort blocks: SORT_BLOCK per workgroup).
 // One thread.
 
-// Keys per radix-sort workgroup (radix_sort.wgsl SORT_BLOCK; splat::constants::SORT_BLOCK).
+// Keys per radix-sort workgroup (radix_sort.wgsl SORT_BLOCK; splat::constants::sort_block).
+#if LONG_SORT_RUNS
+const SORT_BLOCK_KEYS: u32 = 16384u;
+#else
 const SORT_BLOCK_KEYS: u32 = 4096u;
+#endif
 
 @group(0) @binding(0) var<uniform> params: IsectParams;
 @group(0) @binding(1) var<storage, read> offsets: array<u32>;          // [n + 1]

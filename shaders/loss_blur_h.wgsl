@@ -1,6 +1,8 @@
 // Photometric loss, pass 1 of 5: horizontal 11-tap Gaussian blur of the five SSIM moment
 // images x, y, x^2, y^2, x*y per colour channel (x = rendered, y = target), zero padding, as
-// INRIA 3DGS `ssim()` (torch conv2d, padding = window // 2). One thread per pixel.
+// INRIA 3DGS `ssim()` (torch conv2d, padding = window // 2). One thread per run of LOSS_RUN
+// pixels of a row: each input pixel of the run's window is loaded once and added to every
+// output of the run it reaches.
 // CPU twin: splat::fit::loss::loss_reference (a direct 2-D window sum, not separable).
 
 // Window radius: 11x11 window (INRIA 3DGS `ssim(window_size=11)`).
@@ -11,8 +13,25 @@ const SSIM_RADIUS: i32 = 5;
 @group(0) @binding(2) var<storage, read> target_rgb: array<f32>;         // [h][w][3]
 @group(0) @binding(3) var<storage, read_write> moments_h: array<f32>;    // [5 moments][3 channels][h][w]
 
+// The five moments of a pixel's colour channels.
+struct Moments {
+    x: vec3<f32>,
+    y: vec3<f32>,
+    xx: vec3<f32>,
+    yy: vec3<f32>,
+    xy: vec3<f32>,
+}
+
+// Tap `k` of the window, 0 outside it.
 fn tap(k: i32) -> f32 {
+    if k < 0 || k > 2 * SSIM_RADIUS {
+        return 0.0;
+    }
     return params.window[k / 4][k % 4];
+}
+
+fn add_tap(m: Moments, t: f32, x: vec3<f32>, y: vec3<f32>) -> Moments {
+    return Moments(m.x + t * x, m.y + t * y, m.xx + t * x * x, m.yy + t * y * y, m.xy + t * x * y);
 }
 
 fn render_rgb(j: u32) -> vec3<f32> {
@@ -34,35 +53,37 @@ fn loss_blur_h(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
                @builtin(local_invocation_index) lid: u32) {
     let w = params.width;
     let n = w * params.height;
-    let i = block_index(wid, nwg) * WG_SIZE + lid;
-    if i >= n {
+    let runs = (w + LOSS_RUN - 1u) / LOSS_RUN; // per row
+    let t = block_index(wid, nwg) * WG_SIZE + lid;
+    if t >= runs * params.height {
         return;
     }
-    let px = i32(i % w);
-    let row = i - u32(px);
-    var sx = vec3<f32>(0.0);
-    var sy = vec3<f32>(0.0);
-    var sxx = vec3<f32>(0.0);
-    var syy = vec3<f32>(0.0);
-    var sxy = vec3<f32>(0.0);
-    for (var k = 0; k <= 2 * SSIM_RADIUS; k++) {
-        let qx = px + k - SSIM_RADIUS;
+    let row = (t / runs) * w;
+    let x0 = i32((t % runs) * LOSS_RUN);
+    var acc: array<Moments, LOSS_RUN>;
+    // Input q of the window is tap q - o of output o.
+    for (var q = 0; q < i32(LOSS_RUN) + 2 * SSIM_RADIUS; q++) {
+        let qx = x0 + q - SSIM_RADIUS;
         if qx < 0 || qx >= i32(w) {
             continue;
         }
         let j = row + u32(qx);
         let x = render_rgb(j);
         let y = target_rgb_at(j);
-        let t = tap(k);
-        sx += t * x;
-        sy += t * y;
-        sxx += t * x * x;
-        syy += t * y * y;
-        sxy += t * x * y;
+        for (var o = 0; o < i32(LOSS_RUN); o++) {
+            acc[o] = add_tap(acc[o], tap(q - o), x, y);
+        }
     }
-    store3(0u, n, i, sx);
-    store3(1u, n, i, sy);
-    store3(2u, n, i, sxx);
-    store3(3u, n, i, syy);
-    store3(4u, n, i, sxy);
+    for (var o = 0u; o < LOSS_RUN; o++) {
+        let px = u32(x0) + o;
+        if px < w {
+            let i = row + px;
+            let m = acc[o];
+            store3(0u, n, i, m.x);
+            store3(1u, n, i, m.y);
+            store3(2u, n, i, m.xx);
+            store3(3u, n, i, m.yy);
+            store3(4u, n, i, m.xy);
+        }
+    }
 }

@@ -1,7 +1,8 @@
 // Photometric loss, pass 2 of 5: vertical blur of the horizontal moments (pass 1), the SSIM
 // map per pixel and channel, its partial derivatives w.r.t. (mu_x, E[x^2], E[xy]) scaled by
 // dL/dSSIM_p = -w_ssim / (3 h w), and per-workgroup partial sums of the loss terms
-// (sum |x - y|, sum SSIM, sum |d - d*| over valid pixels, valid count). One thread per pixel.
+// (sum |x - y|, sum SSIM, sum |d - d*| over valid pixels, valid count). One thread per run of
+// LOSS_RUN pixels of a column, each input row of the run's window loaded once for the whole run.
 //
 // With A1 = 2 mx my + C1, A2 = 2 sxy + C2, B1 = mx^2 + my^2 + C1, B2 = sxx + syy + C2 and
 // S = A1 A2 / (B1 B2), sxx = E[x^2] - mx^2, sxy = E[xy] - mx my (INRIA 3DGS `_ssim`):
@@ -27,7 +28,20 @@ const SSIM_C2: f32 = 0.0009;
 
 var<workgroup> red: array<vec4<f32>, WG_SIZE>;
 
+// The five (blurred) moments of a pixel's colour channels.
+struct Moments {
+    x: vec3<f32>,
+    y: vec3<f32>,
+    xx: vec3<f32>,
+    yy: vec3<f32>,
+    xy: vec3<f32>,
+}
+
+// Tap `k` of the window, 0 outside it.
 fn tap(k: i32) -> f32 {
+    if k < 0 || k > 2 * SSIM_RADIUS {
+        return 0.0;
+    }
     return params.window[k / 4][k % 4];
 }
 
@@ -42,60 +56,74 @@ fn store3(plane: u32, n: u32, i: u32, v: vec3<f32>) {
     partials[(3u * plane + 2u) * n + i] = v.z;
 }
 
+fn add_tap(m: Moments, t: f32, v: Moments) -> Moments {
+    return Moments(m.x + t * v.x, m.y + t * v.y, m.xx + t * v.xx, m.yy + t * v.yy, m.xy + t * v.xy);
+}
+
+// Pixel `i`'s SSIM partials (stored) and its loss sums (returned) from its blurred moments.
+fn ssim_pixel(i: u32, n: u32, m: Moments) -> vec4<f32> {
+    let mx = m.x;
+    let my = m.y;
+    let a1 = 2.0 * mx * my + SSIM_C1;
+    let a2 = 2.0 * (m.xy - mx * my) + SSIM_C2;
+    let b1 = mx * mx + my * my + SSIM_C1;
+    let b2 = (m.xx - mx * mx) + (m.yy - my * my) + SSIM_C2;
+    let b = b1 * b2;
+    let s = a1 * a2 / b;
+    let scale = -params.w_ssim * params.inv_rgb_count;
+    let d_mu = 2.0 * my * (a2 - a1) / b - 2.0 * mx * s * (1.0 / b1 - 1.0 / b2);
+    let d_exx = -s / b2;
+    let d_exy = 2.0 * a1 / b;
+    store3(0u, n, i, scale * d_mu);
+    store3(1u, n, i, scale * d_exx);
+    store3(2u, n, i, scale * d_exy);
+
+    var acc = vec4<f32>(0.0);
+    let x = vec3<f32>(render[3u * i], render[3u * i + 1u], render[3u * i + 2u]);
+    let y = vec3<f32>(target_rgb[3u * i], target_rgb[3u * i + 1u], target_rgb[3u * i + 2u]);
+    let ad = abs(x - y);
+    acc.x = ad.x + ad.y + ad.z;
+    acc.y = s.x + s.y + s.z;
+    if params.has_depth != 0u {
+        let dt = target_depth[i];
+        if dt > 0.0 {
+            acc.z = abs(render[4u * n + i] - dt);
+            acc.w = 1.0;
+        }
+    }
+    return acc;
+}
+
 @compute @workgroup_size(WG_SIZE)
 fn loss_ssim(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
              @builtin(local_invocation_index) lid: u32) {
     let w = params.width;
     let h = params.height;
     let n = w * h;
+    let runs = (h + LOSS_RUN - 1u) / LOSS_RUN; // per column
     let block = block_index(wid, nwg);
-    let i = block * WG_SIZE + lid;
+    let t = block * WG_SIZE + lid;
     var acc = vec4<f32>(0.0);
-    if i < n {
-        let px = i % w;
-        let py = i32(i / w);
-        var mx = vec3<f32>(0.0);
-        var my = vec3<f32>(0.0);
-        var exx = vec3<f32>(0.0);
-        var eyy = vec3<f32>(0.0);
-        var exy = vec3<f32>(0.0);
-        for (var k = 0; k <= 2 * SSIM_RADIUS; k++) {
-            let qy = py + k - SSIM_RADIUS;
+    if t < runs * w {
+        let px = t % w;
+        let y0 = i32((t / w) * LOSS_RUN);
+        var m: array<Moments, LOSS_RUN>;
+        // Input row q of the window is tap q - o of output o.
+        for (var q = 0; q < i32(LOSS_RUN) + 2 * SSIM_RADIUS; q++) {
+            let qy = y0 + q - SSIM_RADIUS;
             if qy < 0 || qy >= i32(h) {
                 continue;
             }
             let j = u32(qy) * w + px;
-            let t = tap(k);
-            mx += t * load3(0u, n, j);
-            my += t * load3(1u, n, j);
-            exx += t * load3(2u, n, j);
-            eyy += t * load3(3u, n, j);
-            exy += t * load3(4u, n, j);
+            let v = Moments(load3(0u, n, j), load3(1u, n, j), load3(2u, n, j), load3(3u, n, j), load3(4u, n, j));
+            for (var o = 0; o < i32(LOSS_RUN); o++) {
+                m[o] = add_tap(m[o], tap(q - o), v);
+            }
         }
-        let a1 = 2.0 * mx * my + SSIM_C1;
-        let a2 = 2.0 * (exy - mx * my) + SSIM_C2;
-        let b1 = mx * mx + my * my + SSIM_C1;
-        let b2 = (exx - mx * mx) + (eyy - my * my) + SSIM_C2;
-        let b = b1 * b2;
-        let s = a1 * a2 / b;
-        let scale = -params.w_ssim * params.inv_rgb_count;
-        let d_mu = 2.0 * my * (a2 - a1) / b - 2.0 * mx * s * (1.0 / b1 - 1.0 / b2);
-        let d_exx = -s / b2;
-        let d_exy = 2.0 * a1 / b;
-        store3(0u, n, i, scale * d_mu);
-        store3(1u, n, i, scale * d_exx);
-        store3(2u, n, i, scale * d_exy);
-
-        let x = vec3<f32>(render[3u * i], render[3u * i + 1u], render[3u * i + 2u]);
-        let y = vec3<f32>(target_rgb[3u * i], target_rgb[3u * i + 1u], target_rgb[3u * i + 2u]);
-        let ad = abs(x - y);
-        acc.x = ad.x + ad.y + ad.z;
-        acc.y = s.x + s.y + s.z;
-        if params.has_depth != 0u {
-            let dt = target_depth[i];
-            if dt > 0.0 {
-                acc.z = abs(render[4u * n + i] - dt);
-                acc.w = 1.0;
+        for (var o = 0u; o < LOSS_RUN; o++) {
+            let py = u32(y0) + o;
+            if py < h {
+                acc += ssim_pixel(py * w + px, n, m[o]);
             }
         }
     }

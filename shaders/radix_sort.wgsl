@@ -24,8 +24,14 @@ struct SortParams {
 @group(0) @binding(5) var<storage, read_write> keys_out: array<u32>;   // [n]
 @group(0) @binding(6) var<storage, read_write> values_out: array<u32>; // [n]
 
-// Keys per thread and per workgroup block (splat::constants::SORT_KEYS_PER_THREAD).
+// Keys per thread and per workgroup block (splat::constants::SORT_KEYS_PER_THREAD, and
+// SORT_KEYS_PER_THREAD_CPU on CPU adapters, where the per-block scan and barriers cost more
+// than the keys).
+#if LONG_SORT_RUNS
+const KEYS_PER_THREAD: u32 = 64u;
+#else
 const KEYS_PER_THREAD: u32 = 16u;
+#endif
 const SORT_BLOCK: u32 = WG_SIZE * KEYS_PER_THREAD;
 // Per-thread digit counts fit 16 bits, so two digits share a u32 and 16 digits two vec4s.
 const HALF_BITS: u32 = 16u;

@@ -1,10 +1,10 @@
 // Backward of rasterize_subgroup.wgsl, per-subgroup walk (the gradients of rasterize_bwd.wgsl,
 // gsplat rasterize_to_pixels_bwd, for CPU drivers; why: rasterize_subgroup.wgsl). Each
 // subgroup walks its pixels' part of the tile list back to front, SG_BATCH Gaussians per step
-// fetched one per lane and broadcast, two pixels per lane (PIXELS_PER_LANE). It recovers each
+// fetched one per lane and broadcast, four pixels per lane (PIXELS_PER_LANE). It recovers each
 // pixel's transmittance from the final one, sums each Gaussian's gradient over the lane's
-// pixels and then the subgroup (`subgroupAdd`, skipped where no pixel of the subgroup is
-// touched), and the lane that fetched the Gaussian adds the sums into the global gradient
+// pixels and then the subgroup (`subgroupAdd`, or the broadcast sums of `#if LANE_SUMS` on
+// subgroups of exactly SG_BATCH lanes; skipped where no pixel of the subgroup is touched), and the lane that fetched the Gaussian adds the sums into the global gradient
 // buffer. No barrier, no workgroup memory.
 // Inputs: the forward's outputs and per-pixel state, and the loss gradient w.r.t. the planar
 // outputs (rgb [h][w][3], alpha [h][w], depth [h][w]). CPU twin: finite differences of
@@ -124,13 +124,47 @@ struct Sums {
     c: vec2<f32>,
 }
 
+#if LANE_SUMS
+// Sums and votes over a subgroup of exactly SG_BATCH lanes, from constant-lane broadcasts.
+// llvmpipe compiles subgroupAdd and subgroupAny to a loop over the lanes with a branch per
+// lane (its execution mask rules out LLVM's vector reductions), and a broadcast from a
+// constant lane to a register extract and splat. Summed as a tree (0+1)+(2+3) ... .
+fn lane_sum4(v: vec4<f32>) -> vec4<f32> {
+    return ((subgroupBroadcast(v, 0u) + subgroupBroadcast(v, 1u)) + (subgroupBroadcast(v, 2u) + subgroupBroadcast(v, 3u)))
+        + ((subgroupBroadcast(v, 4u) + subgroupBroadcast(v, 5u)) + (subgroupBroadcast(v, 6u) + subgroupBroadcast(v, 7u)));
+}
+
+fn lane_sum2(v: vec2<f32>) -> vec2<f32> {
+    return ((subgroupBroadcast(v, 0u) + subgroupBroadcast(v, 1u)) + (subgroupBroadcast(v, 2u) + subgroupBroadcast(v, 3u)))
+        + ((subgroupBroadcast(v, 4u) + subgroupBroadcast(v, 5u)) + (subgroupBroadcast(v, 6u) + subgroupBroadcast(v, 7u)));
+}
+
+fn lane_any(b: bool) -> bool {
+    let u = select(0u, 1u, b);
+    return ((subgroupBroadcast(u, 0u) | subgroupBroadcast(u, 1u)) | (subgroupBroadcast(u, 2u) | subgroupBroadcast(u, 3u))
+        | (subgroupBroadcast(u, 4u) | subgroupBroadcast(u, 5u)) | (subgroupBroadcast(u, 6u) | subgroupBroadcast(u, 7u))) != 0u;
+}
+#else
+fn lane_sum4(v: vec4<f32>) -> vec4<f32> {
+    return subgroupAdd(v);
+}
+
+fn lane_sum2(v: vec2<f32>) -> vec2<f32> {
+    return subgroupAdd(v);
+}
+
+fn lane_any(b: bool) -> bool {
+    return subgroupAny(b);
+}
+#endif
+
 // Sums a step's gradients over the subgroup into lane `owner`'s `m`.
 fn reduce_into(m: Sums, r: Step, lane: u32, owner: u32) -> Sums {
     var out = m;
-    if subgroupAny(r.contributes) {
-        let s_a = subgroupAdd(r.g_a);
-        let s_b = subgroupAdd(r.g_b);
-        let s_c = subgroupAdd(r.g_c);
+    if lane_any(r.contributes) {
+        let s_a = lane_sum4(r.g_a);
+        let s_b = lane_sum4(r.g_b);
+        let s_c = lane_sum2(r.g_c);
         if lane == owner {
             out = Sums(s_a, s_b, s_c);
         }
@@ -138,8 +172,8 @@ fn reduce_into(m: Sums, r: Step, lane: u32, owner: u32) -> Sums {
     return out;
 }
 
-// Pixels per lane, as rasterize_subgroup.wgsl: (x, y) and (x, y + TILE_SIZE / 2).
-const PIXELS_PER_LANE: u32 = 2u;
+// Pixels per lane, as rasterize_subgroup.wgsl: (x, y + k TILE_SIZE / 4), k = 0..3.
+const PIXELS_PER_LANE: u32 = 4u;
 
 // A pixel's forward state and output gradients (a pixel outside the image takes nothing).
 fn pixel_in(pix: vec2<u32>) -> PixelIn {
@@ -163,40 +197,48 @@ fn pixel_in(pix: vec2<u32>) -> PixelIn {
     return px;
 }
 
-// Both of a lane's pixels' steps, gradients summed.
+// Two pixels' steps, gradients summed.
 fn both(r: Step, s: Step) -> Step {
     return Step(r.walk, r.g_a + s.g_a, r.g_b + s.g_b, r.g_c + s.g_c, r.contributes || s.contributes);
 }
 
-// The walk of a lane's two pixels and the sums it holds for the step's Gaussians.
-struct PairWalk {
+// The walk of a lane's four pixels and the sums it holds for the step's Gaussians.
+struct QuadWalk {
     a: Walk,
     b: Walk,
+    c: Walk,
+    d: Walk,
     m: Sums,
 }
 
-// Both pixels' steps past the broadcast Gaussian at list position `pos`, fetched by lane `owner`.
-fn step_pair(w: PairWalk, px_a: PixelIn, px_b: PixelIn, xyo: vec4<f32>, conic: vec4<f32>, color: vec4<f32>,
-             pos: u32, lane: u32, owner: u32) -> PairWalk {
+// The four pixels' steps past the broadcast Gaussian at list position `pos`, fetched by lane `owner`.
+fn step_quad(w: QuadWalk, px_a: PixelIn, px_b: PixelIn, px_c: PixelIn, px_d: PixelIn, xyo: vec4<f32>, conic: vec4<f32>,
+             color: vec4<f32>, pos: u32, lane: u32, owner: u32) -> QuadWalk {
     let ra = pixel_grad(w.a, px_a, xyo, conic, color, pos);
     let rb = pixel_grad(w.b, px_b, xyo, conic, color, pos);
-    return PairWalk(ra.walk, rb.walk, reduce_into(w.m, both(ra, rb), lane, owner));
+    let rc = pixel_grad(w.c, px_c, xyo, conic, color, pos);
+    let rd = pixel_grad(w.d, px_d, xyo, conic, color, pos);
+    return QuadWalk(ra.walk, rb.walk, rc.walk, rd.walk, reduce_into(w.m, both(both(ra, rb), both(rc, rd)), lane, owner));
 }
 
-// A 1-D workgroup (row-major over the tile's top half): subgroup builtins need one.
+// A 1-D workgroup (row-major over the tile's top quarter): subgroup builtins need one.
 @compute @workgroup_size(TILE_SIZE * TILE_SIZE / PIXELS_PER_LANE)
 fn rasterize_bwd(@builtin(workgroup_id) wid: vec3<u32>,
                  @builtin(subgroup_invocation_id) lane: u32,
                  @builtin(local_invocation_index) lid: u32) {
     let tile = wid.y * camera.tile_count.x + wid.x;
     let pix_a = wid.xy * TILE_SIZE + vec2<u32>(lid % TILE_SIZE, lid / TILE_SIZE);
+    let dy = vec2<u32>(0u, TILE_SIZE / PIXELS_PER_LANE);
     let px_a = pixel_in(pix_a);
-    let px_b = pixel_in(pix_a + vec2<u32>(0u, TILE_SIZE / PIXELS_PER_LANE));
+    let px_b = pixel_in(pix_a + dy);
+    let px_c = pixel_in(pix_a + 2u * dy);
+    let px_d = pixel_in(pix_a + 3u * dy);
     let range = ranges[tile];
-    var w = PairWalk(Walk(px_a.t_final, vec3<f32>(0.0), 0.0), Walk(px_b.t_final, vec3<f32>(0.0), 0.0),
+    var w = QuadWalk(Walk(px_a.t_final, vec3<f32>(0.0), 0.0), Walk(px_b.t_final, vec3<f32>(0.0), 0.0),
+                     Walk(px_c.t_final, vec3<f32>(0.0), 0.0), Walk(px_d.t_final, vec3<f32>(0.0), 0.0),
                      Sums(vec4<f32>(0.0), vec4<f32>(0.0), vec2<f32>(0.0)));
 
-    var batch_end = range.x + subgroupMax(max(px_a.last, px_b.last));
+    var batch_end = range.x + subgroupMax(max(max(px_a.last, px_b.last), max(px_c.last, px_d.last)));
     while batch_end > range.x {
         let batch_start = max(batch_end, range.x + SG_BATCH) - SG_BATCH;
         let idx = batch_start + lane % SG_BATCH;
@@ -214,14 +256,14 @@ fn rasterize_bwd(@builtin(workgroup_id) wid: vec3<u32>,
         let pos = batch_start - range.x;
         w.m = Sums(vec4<f32>(0.0), vec4<f32>(0.0), vec2<f32>(0.0));
         // Back to front through the step's Gaussians (lane indices must be constants).
-        w = step_pair(w, px_a, px_b, subgroupBroadcast(xyo, 7u), subgroupBroadcast(conic, 7u), subgroupBroadcast(color, 7u), pos + 7u, lane, 7u);
-        w = step_pair(w, px_a, px_b, subgroupBroadcast(xyo, 6u), subgroupBroadcast(conic, 6u), subgroupBroadcast(color, 6u), pos + 6u, lane, 6u);
-        w = step_pair(w, px_a, px_b, subgroupBroadcast(xyo, 5u), subgroupBroadcast(conic, 5u), subgroupBroadcast(color, 5u), pos + 5u, lane, 5u);
-        w = step_pair(w, px_a, px_b, subgroupBroadcast(xyo, 4u), subgroupBroadcast(conic, 4u), subgroupBroadcast(color, 4u), pos + 4u, lane, 4u);
-        w = step_pair(w, px_a, px_b, subgroupBroadcast(xyo, 3u), subgroupBroadcast(conic, 3u), subgroupBroadcast(color, 3u), pos + 3u, lane, 3u);
-        w = step_pair(w, px_a, px_b, subgroupBroadcast(xyo, 2u), subgroupBroadcast(conic, 2u), subgroupBroadcast(color, 2u), pos + 2u, lane, 2u);
-        w = step_pair(w, px_a, px_b, subgroupBroadcast(xyo, 1u), subgroupBroadcast(conic, 1u), subgroupBroadcast(color, 1u), pos + 1u, lane, 1u);
-        w = step_pair(w, px_a, px_b, subgroupBroadcast(xyo, 0u), subgroupBroadcast(conic, 0u), subgroupBroadcast(color, 0u), pos, lane, 0u);
+        w = step_quad(w, px_a, px_b, px_c, px_d, subgroupBroadcast(xyo, 7u), subgroupBroadcast(conic, 7u), subgroupBroadcast(color, 7u), pos + 7u, lane, 7u);
+        w = step_quad(w, px_a, px_b, px_c, px_d, subgroupBroadcast(xyo, 6u), subgroupBroadcast(conic, 6u), subgroupBroadcast(color, 6u), pos + 6u, lane, 6u);
+        w = step_quad(w, px_a, px_b, px_c, px_d, subgroupBroadcast(xyo, 5u), subgroupBroadcast(conic, 5u), subgroupBroadcast(color, 5u), pos + 5u, lane, 5u);
+        w = step_quad(w, px_a, px_b, px_c, px_d, subgroupBroadcast(xyo, 4u), subgroupBroadcast(conic, 4u), subgroupBroadcast(color, 4u), pos + 4u, lane, 4u);
+        w = step_quad(w, px_a, px_b, px_c, px_d, subgroupBroadcast(xyo, 3u), subgroupBroadcast(conic, 3u), subgroupBroadcast(color, 3u), pos + 3u, lane, 3u);
+        w = step_quad(w, px_a, px_b, px_c, px_d, subgroupBroadcast(xyo, 2u), subgroupBroadcast(conic, 2u), subgroupBroadcast(color, 2u), pos + 2u, lane, 2u);
+        w = step_quad(w, px_a, px_b, px_c, px_d, subgroupBroadcast(xyo, 1u), subgroupBroadcast(conic, 1u), subgroupBroadcast(color, 1u), pos + 1u, lane, 1u);
+        w = step_quad(w, px_a, px_b, px_c, px_d, subgroupBroadcast(xyo, 0u), subgroupBroadcast(conic, 0u), subgroupBroadcast(color, 0u), pos, lane, 0u);
         if lane < SG_BATCH && idx < batch_end {
             let m = w.m;
             let v = array<f32, 10>(m.a.x, m.a.y, m.a.z, m.a.w, m.b.x, m.b.y, m.b.z, m.b.w, m.c.x, m.c.y);

@@ -26,11 +26,23 @@ pub const FOV_CLAMP_MARGIN: f32 = 0.3;
 pub const EIGEN_DISCRIMINANT_MIN: f32 = 0.01;
 /// Threads per workgroup of the 1-D kernels, and the block size of the scan and the sort.
 pub const WG_SIZE: u32 = 256;
+/// Pixels each thread of the loss kernels (`shaders/loss_*.wgsl`) blurs along its pass's
+/// direction, loading each input pixel of the run's 11-tap window once for all of them (on
+/// lavapipe every storage load is a loop over the SIMD lanes; session 17).
+pub const LOSS_RUN: u32 = 4;
 /// Key bits per radix-sort pass, and the bucket count that follows.
 pub const RADIX_BITS: u32 = 4;
 pub const RADIX_BUCKETS: u32 = 1 << RADIX_BITS;
-/// Keys each thread of a radix-sort pass owns, and the keys per workgroup block.
+/// Keys each thread of a radix-sort pass owns on a GPU.
 pub const SORT_KEYS_PER_THREAD: u32 = 16;
-pub const SORT_BLOCK: u32 = WG_SIZE * SORT_KEYS_PER_THREAD;
+/// Keys each thread owns on a CPU adapter (`#if LONG_SORT_RUNS`): lavapipe runs each block's
+/// scan through workgroup memory and its barriers as scalar loops and coroutine switches, which
+/// cost more than the keys, so fewer, longer blocks sort 1.7-1.8x faster there (session 17).
+pub const SORT_KEYS_PER_THREAD_CPU: u32 = 64;
+
+/// Keys per workgroup block of a radix-sort pass (`SORT_BLOCK` in `radix_sort.wgsl`).
+pub const fn sort_block(long_runs: bool) -> u32 {
+    WG_SIZE * if long_runs { SORT_KEYS_PER_THREAD_CPU } else { SORT_KEYS_PER_THREAD }
+}
 /// Depth key of a culled Gaussian: sorts after every positive float.
 pub const CULLED_KEY: u32 = u32::MAX;

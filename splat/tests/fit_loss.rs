@@ -113,8 +113,12 @@ fn gpu_loss_and_gradient_match_the_cpu_twin() {
     compare(&mut f, 37, 29, 1, true, LossConfig::with_depth());
     compare(&mut f, 64, 48, 2, true, LossConfig { ssim_lambda: 0.2, lambda_depth: 0.05 });
     compare(&mut f, 64, 48, 3, false, LossConfig::default());
-    // More than 256 workgroups: the reduction loops over its partial sums.
-    compare(&mut f, 300, 230, 4, true, LossConfig::with_depth());
+    // More than WG_SIZE workgroups in the vertical passes (600 * ceil(458 / LOSS_RUN) / WG_SIZE
+    // = 270): the reduction loops over its partial sums.
+    let (w, h) = (600usize, 458usize);
+    let groups = (w * h.div_ceil(splat::constants::LOSS_RUN as usize)).div_ceil(splat::constants::WG_SIZE as usize);
+    assert!(groups > splat::constants::WG_SIZE as usize, "{groups} workgroups");
+    compare(&mut f, w, h, 4, true, LossConfig::with_depth());
 }
 
 #[test]

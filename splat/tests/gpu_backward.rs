@@ -153,7 +153,7 @@ fn the_native_float_atomic_variant_gives_the_same_gradients() {
     }
     let cam = default_camera(40, 34);
     let g = small_scene(100, 1, 3, &cam);
-    check_all_parameters(&g, &cam, [0.0; 3], 4, ShaderFeatures { float_atomics: true, subgroups: false, rasterizer: Rasterizer::Workgroup });
+    check_all_parameters(&g, &cam, [0.0; 3], 4, ShaderFeatures { float_atomics: true, subgroups: false, rasterizer: Rasterizer::Workgroup, ..Default::default() });
 }
 
 #[test]
@@ -166,7 +166,7 @@ fn the_subgroup_reduction_variant_gives_the_same_gradients() {
     let float_atomics = renderer().ctx.float_atomics;
     let cam = default_camera(40, 34);
     let g = small_scene(100, 2, 7, &cam);
-    check_all_parameters(&g, &cam, [0.1, 0.1, 0.1], 8, ShaderFeatures { float_atomics, subgroups: true, rasterizer: Rasterizer::Workgroup });
+    check_all_parameters(&g, &cam, [0.1, 0.1, 0.1], 8, ShaderFeatures { float_atomics, subgroups: true, rasterizer: Rasterizer::Workgroup, ..Default::default() });
 }
 
 #[test]
@@ -179,7 +179,12 @@ fn the_subgroup_walk_gives_the_same_gradients() {
     }
     let cam = default_camera(40, 34);
     let g = small_scene(100, 2, 9, &cam);
-    check_all_parameters(&g, &cam, [0.1, 0.2, 0.0], 10, ShaderFeatures { rasterizer: Rasterizer::Subgroup, ..ctx_features });
+    // Both ways of summing over the subgroup where the adapter can take the broadcast sums.
+    let lane_sums: &[bool] = if splat::gpu::lane_sums_fit(&info, ctx_features.subgroups) { &[false, true] } else { &[false] };
+    for &lane_sums in lane_sums {
+        eprintln!("lane_sums = {lane_sums}");
+        check_all_parameters(&g, &cam, [0.1, 0.2, 0.0], 10, ShaderFeatures { rasterizer: Rasterizer::Subgroup, lane_sums, ..ctx_features });
+    }
 }
 
 /// The pose gradient, checked along the 6 directions of a left-multiplied twist on the

@@ -240,16 +240,21 @@ fn intermediate_stages_match_their_cpu_twins() {
 
 #[test]
 fn the_radix_sort_matches_a_cpu_stable_sort() {
+    use splat::gpu::kernels::{Kernels, ShaderFeatures};
     let r = renderer();
-    let mut rng = rand_pcg::Pcg64::seed_from_u64(3);
-    for &(n, bits, range) in &[(1usize, 32u32, u32::MAX), (255, 8, 7), (256, 32, 1000), (257, 9, 300), (70_000, 32, u32::MAX), (100_003, 12, 4000)] {
-        let keys: Vec<u32> = (0..n).map(|_| rng.random_range(0..=range)).collect();
-        let values: Vec<u32> = (0..n as u32).collect();
-        let (k, v) = sort::sort_pairs(&r.ctx, r.kernels(), &keys, &values, bits);
-        let mut expected: Vec<(u32, u32)> = keys.iter().copied().zip(values.iter().copied()).collect();
-        expected.sort_by_key(|&(k, _)| k); // std's sort_by_key is stable
-        let got: Vec<(u32, u32)> = k.into_iter().zip(v).collect();
-        assert_eq!(got, expected, "n {n}, bits {bits}");
+    // Both block sizes (GPUs' and CPU adapters'), each over several blocks.
+    for long_sort_runs in [false, true] {
+        let kernels = Kernels::new(&r.ctx.device, ShaderFeatures { long_sort_runs, ..ShaderFeatures::of(&r.ctx) });
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(3);
+        for &(n, bits, range) in &[(1usize, 32u32, u32::MAX), (255, 8, 7), (256, 32, 1000), (257, 9, 300), (70_000, 32, u32::MAX), (100_003, 12, 4000)] {
+            let keys: Vec<u32> = (0..n).map(|_| rng.random_range(0..=range)).collect();
+            let values: Vec<u32> = (0..n as u32).collect();
+            let (k, v) = sort::sort_pairs(&r.ctx, &kernels, &keys, &values, bits);
+            let mut expected: Vec<(u32, u32)> = keys.iter().copied().zip(values.iter().copied()).collect();
+            expected.sort_by_key(|&(k, _)| k); // std's sort_by_key is stable
+            let got: Vec<(u32, u32)> = k.into_iter().zip(v).collect();
+            assert_eq!(got, expected, "n {n}, bits {bits}, long_sort_runs {long_sort_runs}");
+        }
     }
 }
 

@@ -35,7 +35,7 @@ fn a_wrong_binding_declaration_is_caught() {
 #[test]
 fn shader_constants_match_rust() {
     let f = |name: &str| common_constant(name).unwrap_or_else(|| panic!("{name} missing in common.wgsl"));
-    let pairs: [(&str, f64); 13] = [
+    let pairs: [(&str, f64); 14] = [
         ("TILE_SIZE", c::TILE_SIZE as f64),
         ("EPS2D", c::EPS2D as f64),
         ("SIGMA_EXTENT", c::SIGMA_EXTENT as f64),
@@ -47,6 +47,7 @@ fn shader_constants_match_rust() {
         ("FOV_CLAMP_MARGIN", c::FOV_CLAMP_MARGIN as f64),
         ("EIGEN_DISCRIMINANT_MIN", c::EIGEN_DISCRIMINANT_MIN as f64),
         ("WG_SIZE", c::WG_SIZE as f64),
+        ("LOSS_RUN", c::LOSS_RUN as f64),
         ("RADIX_BITS", c::RADIX_BITS as f64),
         ("RADIX_BUCKETS", c::RADIX_BUCKETS as f64),
     ];
@@ -62,9 +63,16 @@ fn kernel_local_constants_match_rust() {
     let get = |spec, name| kernel_constant(spec, name).unwrap_or_else(|| panic!("{name} missing"));
     assert_eq!(get(&BENCH_FMA, "FMA_ITERS") as u64, splat::gpu::kernels::BENCH_FMA_ITERS);
     assert_eq!(get(&BENCH_FMA, "FMA_CHAINS") as u64, splat::gpu::kernels::BENCH_FMA_CHAINS);
-    assert_eq!(get(&SORT_SCATTER, "KEYS_PER_THREAD") as u32, c::SORT_KEYS_PER_THREAD);
-    assert_eq!(get(&SORT_SCATTER, "SORT_BLOCK") as u32, c::SORT_BLOCK);
-    assert_eq!(get(&ISECT_ARGS, "SORT_BLOCK_KEYS") as u32, c::SORT_BLOCK);
+    for long_sort_runs in [false, true] {
+        let f = splat::gpu::kernels::ShaderFeatures { long_sort_runs, ..Default::default() };
+        let get = |spec, name| splat::gpu::kernels::kernel_constant_with(spec, f, name).unwrap_or_else(|| panic!("{name} missing"));
+        let per_thread = if long_sort_runs { c::SORT_KEYS_PER_THREAD_CPU } else { c::SORT_KEYS_PER_THREAD };
+        assert_eq!(get(&SORT_SCATTER, "KEYS_PER_THREAD") as u32, per_thread);
+        assert_eq!(get(&SORT_SCATTER, "SORT_BLOCK") as u32, f.sort_block());
+        assert_eq!(get(&ISECT_ARGS, "SORT_BLOCK_KEYS") as u32, f.sort_block());
+        // The scatter's per-thread digit counts are 16-bit halves: a block must stay below 2^16.
+        assert!(f.sort_block() < 1 << 16);
+    }
     for spec in [&splat::gpu::kernels::RASTERIZE_SUBGROUP, &splat::backward::RASTERIZE_BWD_SUBGROUP] {
         assert_eq!(get(spec, "SG_BATCH") as u32, splat::gpu::SUBGROUP_WALK_BATCH, "{}", spec.file);
     }

@@ -29,7 +29,7 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use crate::constants::WG_SIZE;
+use crate::constants::{LOSS_RUN, WG_SIZE};
 use crate::gpu::kernels::{shader, Binding, Kernel, KernelSpec};
 use crate::gpu::{buffers, grid, GpuContext, GpuError};
 
@@ -130,7 +130,7 @@ impl LossTerms {
 pub struct LossParams {
     pub width: u32,
     pub height: u32,
-    /// Workgroups of the per-pixel passes.
+    /// Workgroups of the vertical passes (`loss_ssim`'s partial sums).
     pub num_groups: u32,
     /// 1 when a target depth buffer is bound.
     pub has_depth: u32,
@@ -222,7 +222,10 @@ impl LossKernels {
 struct Scratch {
     width: u32,
     height: u32,
+    /// Workgroups of the vertical passes (`loss_ssim`, `loss_grad`).
     num_groups: u32,
+    /// Workgroups of the horizontal passes (`loss_blur_h`, `loss_grad_blur_h`).
+    row_groups: u32,
     /// `[15][h][w]` horizontally blurred moments.
     moments_h: wgpu::Buffer,
     /// `[9][h][w]` scaled SSIM partials.
@@ -239,12 +242,17 @@ impl Scratch {
         let n = width as u64 * height as u64;
         ctx.check_binding("the loss's SSIM moment planes", MOMENT_PLANES * n * 4)?;
         ctx.check_binding("the rendered image", IMAGE_PLANES as u64 * n * 4)?;
-        let num_groups = u32::try_from(n.div_ceil(WG_SIZE as u64)).expect("image size fits u32 workgroups");
+        // One thread per LOSS_RUN pixels: of a column in the vertical passes, of a row in the
+        // horizontal ones.
+        let groups = |runs: u64| u32::try_from(runs.div_ceil(WG_SIZE as u64)).expect("image size fits u32 workgroups");
+        let num_groups = groups(width as u64 * (height as u64).div_ceil(LOSS_RUN as u64));
+        let row_groups = groups(height as u64 * (width as u64).div_ceil(LOSS_RUN as u64));
         let d = &ctx.device;
         Ok(Scratch {
             width,
             height,
             num_groups,
+            row_groups,
             moments_h: buffers::storage(d, "loss_moments_h", MOMENT_PLANES * n * 4),
             partials: buffers::storage(d, "loss_partials", PARTIAL_PLANES * n * 4),
             partials_h: buffers::storage(d, "loss_partials_h", PARTIAL_PLANES * n * 4),
@@ -379,13 +387,14 @@ impl LossPlan {
     pub fn encode(&self, pass: &mut wgpu::ComputePass<'_>, b: &LossBindings) {
         assert_eq!(b.generation, self.generation, "LossBindings made before LossPlan::resize");
         let k = &self.kernels;
-        let (x, y) = grid(self.scratch.num_groups);
+        let columns = grid(self.scratch.num_groups);
+        let rows = grid(self.scratch.row_groups);
         let steps: [(&Kernel, &wgpu::BindGroup, (u32, u32)); 5] = [
-            (&k.blur_h, &b.blur_h, (x, y)),
-            (&k.ssim, &b.ssim, (x, y)),
+            (&k.blur_h, &b.blur_h, rows),
+            (&k.ssim, &b.ssim, columns),
             (&k.reduce, &b.reduce, (1, 1)),
-            (&k.grad_blur_h, &b.grad_blur_h, (x, y)),
-            (&k.grad, &b.grad, (x, y)),
+            (&k.grad_blur_h, &b.grad_blur_h, rows),
+            (&k.grad, &b.grad, columns),
         ];
         for (kernel, bind, (x, y)) in steps {
             pass.set_pipeline(&kernel.pipeline);

@@ -177,6 +177,12 @@ pub struct ShaderFeatures {
     pub float_atomics: bool,
     /// Subgroup operations are available (`#if SUBGROUPS` blocks; wgpu `Features::SUBGROUP`).
     pub subgroups: bool,
+    /// The walk's backward sums over the subgroup by constant-lane broadcasts (`#if
+    /// LANE_SUMS`; [`crate::gpu::lane_sums_fit`]).
+    pub lane_sums: bool,
+    /// The radix sort gives each thread [`crate::constants::SORT_KEYS_PER_THREAD_CPU`] keys
+    /// (`#if LONG_SORT_RUNS`; CPU adapters).
+    pub long_sort_runs: bool,
     /// Which rasterizer kernels to build (a choice of file, not an `#if` flag).
     pub rasterizer: crate::gpu::Rasterizer,
 }
@@ -184,22 +190,48 @@ pub struct ShaderFeatures {
 impl ShaderFeatures {
     /// Every combination of the `#if` flags, for validating all variants of every kernel (the
     /// rasterizer is a choice of file: each file has its own spec in the registry).
-    pub const ALL: [ShaderFeatures; 4] = [
-        ShaderFeatures { float_atomics: false, subgroups: false, rasterizer: crate::gpu::Rasterizer::Workgroup },
-        ShaderFeatures { float_atomics: true, subgroups: false, rasterizer: crate::gpu::Rasterizer::Workgroup },
-        ShaderFeatures { float_atomics: false, subgroups: true, rasterizer: crate::gpu::Rasterizer::Workgroup },
-        ShaderFeatures { float_atomics: true, subgroups: true, rasterizer: crate::gpu::Rasterizer::Workgroup },
-    ];
+    pub const ALL: [ShaderFeatures; 16] = {
+        let none = ShaderFeatures {
+            float_atomics: false,
+            subgroups: false,
+            lane_sums: false,
+            long_sort_runs: false,
+            rasterizer: crate::gpu::Rasterizer::Workgroup,
+        };
+        let mut all = [none; 16];
+        let mut i = 0;
+        while i < all.len() {
+            all[i].float_atomics = i & 1 != 0;
+            all[i].subgroups = i & 2 != 0;
+            all[i].lane_sums = i & 4 != 0;
+            all[i].long_sort_runs = i & 8 != 0;
+            i += 1;
+        }
+        all
+    };
 
     /// What `ctx`'s device was opened with.
     pub fn of(ctx: &crate::gpu::GpuContext) -> Self {
-        ShaderFeatures { float_atomics: ctx.float_atomics, subgroups: ctx.subgroups, rasterizer: ctx.rasterizer }
+        ShaderFeatures {
+            float_atomics: ctx.float_atomics,
+            subgroups: ctx.subgroups,
+            lane_sums: crate::gpu::lane_sums_fit(&ctx.info, ctx.subgroups),
+            long_sort_runs: ctx.info.device_type == wgpu::DeviceType::Cpu,
+            rasterizer: ctx.rasterizer,
+        }
+    }
+
+    /// Keys per workgroup block of the radix sort built with these features.
+    pub fn sort_block(&self) -> u32 {
+        crate::constants::sort_block(self.long_sort_runs)
     }
 
     fn flag(&self, name: &str) -> Option<bool> {
         match name {
             "FLOAT_ATOMICS" => Some(self.float_atomics),
             "SUBGROUPS" => Some(self.subgroups),
+            "LANE_SUMS" => Some(self.lane_sums),
+            "LONG_SORT_RUNS" => Some(self.long_sort_runs),
             _ => None,
         }
     }
@@ -296,7 +328,12 @@ pub fn common_constant(name: &str) -> Option<f64> {
 
 /// A scalar constant declared in a kernel's composed source, as f64.
 pub fn kernel_constant(spec: &KernelSpec, name: &str) -> Option<f64> {
-    constant_in(&compose(spec), name)
+    kernel_constant_with(spec, ShaderFeatures::default(), name)
+}
+
+/// [`kernel_constant`] in one feature variant of the kernel.
+pub fn kernel_constant_with(spec: &KernelSpec, features: ShaderFeatures, name: &str) -> Option<f64> {
+    constant_in(&compose_with(spec, features), name)
 }
 
 fn constant_in(source: &str, name: &str) -> Option<f64> {

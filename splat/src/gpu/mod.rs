@@ -19,6 +19,13 @@ pub const RASTERIZER_ENV: &str = "SPLAT_RASTERIZER";
 /// subgroups at least this wide.
 pub const SUBGROUP_WALK_BATCH: u32 = 8;
 
+/// Whether the walk's backward may sum over the subgroup by broadcasting from each of its
+/// [`SUBGROUP_WALK_BATCH`] lanes (`#if LANE_SUMS` in `rasterize_bwd_subgroup.wgsl`), which is
+/// only right where every subgroup has exactly that many lanes.
+pub fn lane_sums_fit(info: &wgpu::AdapterInfo, subgroups: bool) -> bool {
+    subgroups && info.subgroup_min_size == SUBGROUP_WALK_BATCH && info.subgroup_max_size == SUBGROUP_WALK_BATCH
+}
+
 /// Which forward/backward rasterizer kernels a device runs. Both composite the same Gaussians
 /// in the same order with the same per-pixel arithmetic.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]

@@ -1,7 +1,7 @@
 //! Stable LSD radix sort of (u32 key, u32 value) pairs on the GPU (`shaders/radix_sort.wgsl`),
 //! `RADIX_BITS` bits per pass, ping-ponging between two buffer pairs.
 
-use crate::constants::{RADIX_BITS, RADIX_BUCKETS, SORT_BLOCK};
+use crate::constants::{RADIX_BITS, RADIX_BUCKETS};
 use crate::gpu::buffers;
 use crate::gpu::kernels::Kernels;
 use crate::gpu::uniforms::SortParams;
@@ -17,6 +17,8 @@ pub enum SortDispatch<'a> {
 /// A radix sort planned for fixed buffers, capacity and key width.
 pub struct SortPlan {
     capacity: u32,
+    /// Keys per workgroup block ([`crate::gpu::kernels::ShaderFeatures::sort_block`]).
+    sort_block: u32,
     passes: Vec<wgpu::BindGroup>,
     scan: super::scan::ScanPlan,
     _params: Vec<wgpu::Buffer>,
@@ -41,7 +43,8 @@ impl SortPlan {
         capacity: u32,
         bits: u32,
     ) -> Self {
-        let blocks = capacity.div_ceil(SORT_BLOCK).max(1);
+        let sort_block = kernels.features.sort_block();
+        let blocks = capacity.div_ceil(sort_block).max(1);
         let hist_len = RADIX_BUCKETS * blocks;
         let hist = buffers::storage(device, "sort_hist", hist_len as u64 * 4);
         let scan = super::scan::ScanPlan::new(device, kernels, &hist, hist_len);
@@ -63,7 +66,7 @@ impl SortPlan {
             passes.push(kernels.sort_histogram.bind_resources(device, &resources));
             params.push(buf);
         }
-        SortPlan { capacity, passes, scan, _params: params, _hist: hist }
+        SortPlan { capacity, sort_block, passes, scan, _params: params, _hist: hist }
     }
 
     /// Which of the two buffer pairs holds the sorted result.
@@ -75,7 +78,7 @@ impl SortPlan {
     pub fn encode(&self, kernels: &Kernels, pass: &mut wgpu::ComputePass<'_>, dispatch: &SortDispatch<'_>) {
         let launch = |pass: &mut wgpu::ComputePass<'_>| match dispatch {
             SortDispatch::Capacity => {
-                let (x, y) = crate::gpu::grid(self.capacity.div_ceil(SORT_BLOCK).max(1));
+                let (x, y) = crate::gpu::grid(self.capacity.div_ceil(self.sort_block).max(1));
                 pass.dispatch_workgroups(x, y, 1);
             }
             SortDispatch::Indirect(args, offset) => pass.dispatch_workgroups_indirect(args, *offset),
