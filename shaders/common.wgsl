@@ -83,6 +83,16 @@ struct LossParams {
     window: array<vec4<f32>, 3>,
 }
 
+// The five SSIM moments x, y, x^2, y^2, x*y of a pixel's colour channels, raw or blurred
+// (loss_blur_h.wgsl, loss_ssim.wgsl).
+struct Moments {
+    x: vec3<f32>,
+    y: vec3<f32>,
+    xx: vec3<f32>,
+    yy: vec3<f32>,
+    xy: vec3<f32>,
+}
+
 // One projected Gaussian (32 bytes), written by project.wgsl.
 struct Projected {
     xy: vec2<f32>,

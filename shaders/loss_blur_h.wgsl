@@ -13,15 +13,6 @@ const SSIM_RADIUS: i32 = 5;
 @group(0) @binding(2) var<storage, read> target_rgb: array<f32>;         // [h][w][3]
 @group(0) @binding(3) var<storage, read_write> moments_h: array<f32>;    // [5 moments][3 channels][h][w]
 
-// The five moments of a pixel's colour channels.
-struct Moments {
-    x: vec3<f32>,
-    y: vec3<f32>,
-    xx: vec3<f32>,
-    yy: vec3<f32>,
-    xy: vec3<f32>,
-}
-
 // Tap `k` of the window, 0 outside it.
 fn tap(k: i32) -> f32 {
     if k < 0 || k > 2 * SSIM_RADIUS {

@@ -28,15 +28,6 @@ const SSIM_C2: f32 = 0.0009;
 
 var<workgroup> red: array<vec4<f32>, WG_SIZE>;
 
-// The five (blurred) moments of a pixel's colour channels.
-struct Moments {
-    x: vec3<f32>,
-    y: vec3<f32>,
-    xx: vec3<f32>,
-    yy: vec3<f32>,
-    xy: vec3<f32>,
-}
-
 // Tap `k` of the window, 0 outside it.
 fn tap(k: i32) -> f32 {
     if k < 0 || k > 2 * SSIM_RADIUS {
