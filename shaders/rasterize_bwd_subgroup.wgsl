@@ -4,8 +4,9 @@
 // fetched one per lane and broadcast, four pixels per lane (PIXELS_PER_LANE). It recovers each
 // pixel's transmittance from the final one, sums each Gaussian's gradient over the lane's
 // pixels and then the subgroup (`subgroupAdd`, or the broadcast sums of `#if LANE_SUMS` on
-// subgroups of exactly SG_BATCH lanes; skipped where no pixel of the subgroup is touched), and the lane that fetched the Gaussian adds the sums into the global gradient
-// buffer. No barrier, no workgroup memory.
+// subgroups of exactly SG_BATCH lanes; skipped where no pixel of the subgroup is touched), and
+// the lane that fetched the Gaussian adds the sums into the global gradient buffer. No barrier,
+// no workgroup memory.
 // Inputs: the forward's outputs and per-pixel state, and the loss gradient w.r.t. the planar
 // outputs (rgb [h][w][3], alpha [h][w], depth [h][w]). CPU twin: finite differences of
 // splat::reference::render (splat/tests/gpu_backward.rs).
