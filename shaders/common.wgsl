@@ -93,6 +93,24 @@ struct Moments {
     xy: vec3<f32>,
 }
 
+// `m + t v`: one tap of a blur of the moments.
+fn moments_add(m: Moments, t: f32, v: Moments) -> Moments {
+    return Moments(m.x + t * v.x, m.y + t * v.y, m.xx + t * v.xx, m.yy + t * v.yy, m.xy + t * v.xy);
+}
+
+// The three scaled SSIM partials of a pixel's colour channels, w.r.t. mu_x, E[x^2] and E[xy],
+// raw or blurred (loss_ssim.wgsl writes them; loss_grad_blur_h.wgsl, loss_grad.wgsl blur them).
+struct Partials {
+    mu: vec3<f32>,
+    exx: vec3<f32>,
+    exy: vec3<f32>,
+}
+
+// `p + t v`: one tap of a blur of the partials.
+fn partials_add(p: Partials, t: f32, v: Partials) -> Partials {
+    return Partials(p.mu + t * v.mu, p.exx + t * v.exx, p.exy + t * v.exy);
+}
+
 // One projected Gaussian (32 bytes), written by project.wgsl.
 struct Projected {
     xy: vec2<f32>,

@@ -21,10 +21,6 @@ fn tap(k: i32) -> f32 {
     return params.window[k / 4][k % 4];
 }
 
-fn add_tap(m: Moments, t: f32, x: vec3<f32>, y: vec3<f32>) -> Moments {
-    return Moments(m.x + t * x, m.y + t * y, m.xx + t * x * x, m.yy + t * y * y, m.xy + t * x * y);
-}
-
 fn render_rgb(j: u32) -> vec3<f32> {
     return vec3<f32>(render[3u * j], render[3u * j + 1u], render[3u * j + 2u]);
 }
@@ -61,8 +57,9 @@ fn loss_blur_h(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
         let j = row + u32(qx);
         let x = render_rgb(j);
         let y = target_rgb_at(j);
+        let v = Moments(x, y, x * x, y * y, x * y);
         for (var o = 0; o < i32(LOSS_RUN); o++) {
-            acc[o] = add_tap(acc[o], tap(q - o), x, y);
+            acc[o] = moments_add(acc[o], tap(q - o), v);
         }
     }
     for (var o = 0u; o < LOSS_RUN; o++) {

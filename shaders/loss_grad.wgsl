@@ -1,6 +1,7 @@
 // Photometric loss, pass 5 of 5: the gradient, in the rasterizer's planar output layout.
 // Vertical blur of the horizontally blurred partials (pass 4) gives blur(a), blur(b),
-// blur(c) per channel; then, per pixel and channel,
+// blur(c) per channel (a, b, c: the partials w.r.t. mu_x, E[x^2], E[xy]; `Partials` mu, exx,
+// exy); then, per pixel and channel,
 //   dL/dx = blur(a) + 2 x blur(b) + y blur(c) + w_l1 sign(x - y) / (3 h w)
 // (a, b, c already carry dL/dSSIM_p), 0 for alpha, and for depth
 //   dL/dd = lambda_depth sign(d - d*) / valid   where d* > 0, else 0.
@@ -19,13 +20,6 @@ const SSIM_RADIUS: i32 = 5;
 @group(0) @binding(5) var<storage, read> terms: array<f32>;           // [8] from loss_reduce ([3]: valid depth pixels)
 @group(0) @binding(6) var<storage, read_write> grad: array<f32>;      // [5][h][w], layout of `render`
 
-// A pixel's three (blurred) partials per colour channel.
-struct Partials {
-    a: vec3<f32>,
-    b: vec3<f32>,
-    c: vec3<f32>,
-}
-
 // Tap `k` of the window, 0 outside it.
 fn tap(k: i32) -> f32 {
     if k < 0 || k > 2 * SSIM_RADIUS {
@@ -43,7 +37,7 @@ fn load3(plane: u32, n: u32, j: u32) -> vec3<f32> {
 fn grad_pixel(i: u32, n: u32, p: Partials) {
     let x = vec3<f32>(render[3u * i], render[3u * i + 1u], render[3u * i + 2u]);
     let y = vec3<f32>(target_rgb[3u * i], target_rgb[3u * i + 1u], target_rgb[3u * i + 2u]);
-    let g = p.a + 2.0 * x * p.b + y * p.c + params.w_l1 * params.inv_rgb_count * sign(x - y);
+    let g = p.mu + 2.0 * x * p.exx + y * p.exy + params.w_l1 * params.inv_rgb_count * sign(x - y);
     grad[3u * i] = g.x;
     grad[3u * i + 1u] = g.y;
     grad[3u * i + 2u] = g.z;
@@ -82,8 +76,7 @@ fn loss_grad(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
         let j = u32(qy) * w + px;
         let v = Partials(load3(0u, n, j), load3(1u, n, j), load3(2u, n, j));
         for (var o = 0; o < i32(LOSS_RUN); o++) {
-            let k = tap(q - o);
-            acc[o] = Partials(acc[o].a + k * v.a, acc[o].b + k * v.b, acc[o].c + k * v.c);
+            acc[o] = partials_add(acc[o], tap(q - o), v);
         }
     }
     for (var o = 0u; o < LOSS_RUN; o++) {

@@ -11,13 +11,6 @@ const SSIM_RADIUS: i32 = 5;
 @group(0) @binding(1) var<storage, read> partials: array<f32>;            // [3 partials][3 channels][h][w]
 @group(0) @binding(2) var<storage, read_write> partials_h: array<f32>;    // [3][3][h][w]
 
-// A pixel's three partials (d mu, d E[x^2], d E[xy]) per colour channel.
-struct Partials {
-    mu: vec3<f32>,
-    exx: vec3<f32>,
-    exy: vec3<f32>,
-}
-
 // Tap `k` of the window, 0 outside it.
 fn tap(k: i32) -> f32 {
     if k < 0 || k > 2 * SSIM_RADIUS {
@@ -59,8 +52,7 @@ fn loss_grad_blur_h(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgrou
         let j = row + u32(qx);
         let v = Partials(load3(0u, n, j), load3(1u, n, j), load3(2u, n, j));
         for (var o = 0; o < i32(LOSS_RUN); o++) {
-            let k = tap(q - o);
-            acc[o] = Partials(acc[o].mu + k * v.mu, acc[o].exx + k * v.exx, acc[o].exy + k * v.exy);
+            acc[o] = partials_add(acc[o], tap(q - o), v);
         }
     }
     for (var o = 0u; o < LOSS_RUN; o++) {

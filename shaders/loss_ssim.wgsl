@@ -47,10 +47,6 @@ fn store3(plane: u32, n: u32, i: u32, v: vec3<f32>) {
     partials[(3u * plane + 2u) * n + i] = v.z;
 }
 
-fn add_tap(m: Moments, t: f32, v: Moments) -> Moments {
-    return Moments(m.x + t * v.x, m.y + t * v.y, m.xx + t * v.xx, m.yy + t * v.yy, m.xy + t * v.xy);
-}
-
 // Pixel `i`'s SSIM partials (stored) and its loss sums (returned) from its blurred moments.
 fn ssim_pixel(i: u32, n: u32, m: Moments) -> vec4<f32> {
     let mx = m.x;
@@ -108,7 +104,7 @@ fn loss_ssim(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
             let j = u32(qy) * w + px;
             let v = Moments(load3(0u, n, j), load3(1u, n, j), load3(2u, n, j), load3(3u, n, j), load3(4u, n, j));
             for (var o = 0; o < i32(LOSS_RUN); o++) {
-                m[o] = add_tap(m[o], tap(q - o), v);
+                m[o] = moments_add(m[o], tap(q - o), v);
             }
         }
         for (var o = 0u; o < LOSS_RUN; o++) {
