@@ -5,7 +5,8 @@
 const TILE_SIZE: u32 = 16u;
 // Screen-space dilation of the 2D covariance (gsplat eps2d, INRIA 0.3).
 const EPS2D: f32 = 0.3;
-// Gaussian footprint in standard deviations (INRIA, gsplat).
+// Largest Gaussian footprint in standard deviations (INRIA, gsplat; DESIGN.md); fainter
+// Gaussians get less (projected_extent).
 const SIGMA_EXTENT: f32 = 3.0;
 // Near/far culling planes on camera z (gsplat defaults).
 const NEAR_PLANE: f32 = 0.01;
@@ -119,8 +120,25 @@ struct Projected {
     opacity: f32,
     // Inverse of the dilated 2D covariance [[a, b], [b, c]] as (a, b, c).
     conic: vec3<f32>,
-    // Footprint radius in pixels; 0 means culled.
-    radius: f32,
+    // Footprint half-widths in whole pixels, x in the low RADIUS_BITS bits and y above;
+    // 0 means culled (project.wgsl).
+    radii: u32,
+}
+
+// Bits of each packed footprint half-width in Projected.radii.
+const RADIUS_BITS: u32 = 16u;
+const RADIUS_MAX: u32 = (1u << RADIUS_BITS) - 1u;
+
+// Footprint half-widths (x, y) in pixels of a projected Gaussian.
+fn projected_radii(p: Projected) -> vec2<f32> {
+    return vec2<f32>(f32(p.radii & RADIUS_MAX), f32(p.radii >> RADIUS_BITS));
+}
+
+// Standard deviations of a Gaussian of peak opacity `opacity` within which its alpha reaches
+// ALPHA_MIN (gsplat's opacity-aware bounding box, StopThePop arXiv 2402.00525 B.2), at most
+// SIGMA_EXTENT: beyond it every pixel's alpha falls below ALPHA_MIN and is skipped anyway.
+fn projected_extent(opacity: f32) -> f32 {
+    return min(SIGMA_EXTENT, sqrt(2.0 * log(max(opacity / ALPHA_MIN, 1.0))));
 }
 
 // Linear workgroup index of a 2-D dispatch (dispatches wider than 65535 workgroups fold
@@ -129,12 +147,13 @@ fn block_index(wid: vec3<u32>, nwg: vec3<u32>) -> u32 {
     return wid.x + wid.y * nwg.x;
 }
 
-// Tile rectangle [min.xy, max.zw) touched by a Gaussian at `xy` with `radius` (gsplat isect).
-fn tile_rect(xy: vec2<f32>, radius: f32, tiles: vec2<u32>) -> vec4<u32> {
+// Tile rectangle [min.xy, max.zw) touched by a Gaussian at `xy` with half-widths `radii`
+// (gsplat isect_tiles).
+fn tile_rect(xy: vec2<f32>, radii: vec2<f32>, tiles: vec2<u32>) -> vec4<u32> {
     let ts = f32(TILE_SIZE);
     let tmax = vec2<f32>(tiles);
-    let lo = clamp(floor((xy - vec2<f32>(radius)) / ts), vec2<f32>(0.0), tmax);
-    let hi = clamp(ceil((xy + vec2<f32>(radius)) / ts), vec2<f32>(0.0), tmax);
+    let lo = clamp(floor((xy - radii) / ts), vec2<f32>(0.0), tmax);
+    let hi = clamp(ceil((xy + radii) / ts), vec2<f32>(0.0), tmax);
     return vec4<u32>(vec2<u32>(lo), vec2<u32>(hi));
 }
 

@@ -1,5 +1,6 @@
 // Projection (gsplat fully_fused_projection_fwd): world Gaussians -> screen-space conics, EWA
-// with a 0.3 px dilation, 3-sigma radius, and the depth sort keys. One thread per Gaussian.
+// with a 0.3 px dilation, the footprint's half-widths (gsplat's tight, opacity-aware box, at
+// most 3 sigma), and the depth sort keys. One thread per Gaussian.
 // CPU twin: splat::reference::project_gaussian.
 
 @group(0) @binding(0) var<uniform> camera: Camera;
@@ -14,7 +15,7 @@
 
 
 fn cull(i: u32) {
-    projected[i] = Projected(vec2<f32>(0.0), 0.0, 0.0, vec3<f32>(0.0), 0.0);
+    projected[i] = Projected(vec2<f32>(0.0), 0.0, 0.0, vec3<f32>(0.0), 0u);
     depth_keys[i] = CULLED_KEY;
 }
 
@@ -65,21 +66,26 @@ fn project(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: 
         cull(i);
         return;
     }
+    // The footprint: the bounding box of the ellipse at `extent` standard deviations (gsplat
+    // fully_fused_projection: per axis sqrt of the covariance diagonal, capped by the largest
+    // eigenvalue's), so long, thin and faint Gaussians touch fewer tiles.
+    let opacity = 1.0 / (1.0 + exp(-opacity_logits[i]));
+    let extent = projected_extent(opacity);
     let mid = 0.5 * (a + cc);
     let lambda = mid + sqrt(max(EIGEN_DISCRIMINANT_MIN, mid * mid - det));
-    let radius = ceil(SIGMA_EXTENT * sqrt(lambda));
+    let exact = ceil(min(extent * sqrt(vec2<f32>(a, cc)), vec2<f32>(extent * sqrt(lambda))));
+    let radii = min(exact, vec2<f32>(f32(RADIUS_MAX)));
     let xy = f * p.xy * rz + c;
-    if radius <= 0.0 || xy.x + radius <= 0.0 || xy.x - radius >= size.x
-        || xy.y + radius <= 0.0 || xy.y - radius >= size.y {
+    if !(exact.x > 0.0 && exact.y > 0.0) || any(xy + radii <= vec2<f32>(0.0)) || any(xy - radii >= size) {
         cull(i);
         return;
     }
-    let rect = tile_rect(xy, radius, camera.tile_count);
+    let rect = tile_rect(xy, radii, camera.tile_count);
     if rect.z <= rect.x || rect.w <= rect.y {
         cull(i);
         return;
     }
-    let opacity = 1.0 / (1.0 + exp(-opacity_logits[i]));
-    projected[i] = Projected(xy, p.z, opacity, vec3<f32>(cc / det, -b / det, a / det), radius);
+    let packed = vec2<u32>(radii);
+    projected[i] = Projected(xy, p.z, opacity, vec3<f32>(cc / det, -b / det, a / det), packed.x | (packed.y << RADIUS_BITS));
     depth_keys[i] = bitcast<u32>(p.z);
 }

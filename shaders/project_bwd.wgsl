@@ -58,7 +58,7 @@ fn project_bwd(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
         var v_q = vec4<f32>(0.0);
         var v_logit = 0.0;
         let pr = projected[i];
-        if pr.radius > 0.0 {
+        if pr.radii != 0u {
             let vp = i * V_STRIDE;
             let v_xy = vec2<f32>(v_projected[vp], v_projected[vp + 1u]);
             let v_conic = vec3<f32>(v_projected[vp + 2u], v_projected[vp + 3u], v_projected[vp + 4u]);

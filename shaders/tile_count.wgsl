@@ -19,8 +19,8 @@ fn tile_count(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nw
     var count = 0u;
     if s < n {
         let p = projected[depth_ids[s]];
-        if p.radius > 0.0 {
-            let r = tile_rect(p.xy, p.radius, camera.tile_count);
+        if p.radii != 0u {
+            let r = tile_rect(p.xy, projected_radii(p), camera.tile_count);
             count = (r.z - r.x) * (r.w - r.y);
         }
     }

@@ -19,10 +19,10 @@ fn tile_keys(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
     }
     let g = depth_ids[s];
     let p = projected[g];
-    if p.radius <= 0.0 {
+    if p.radii == 0u {
         return;
     }
-    let r = tile_rect(p.xy, p.radius, camera.tile_count);
+    let r = tile_rect(p.xy, projected_radii(p), camera.tile_count);
     var slot = offsets[s];
     for (var ty = r.y; ty < r.w; ty++) {
         for (var tx = r.x; tx < r.z; tx++) {

@@ -7,8 +7,13 @@
 pub const TILE_SIZE: u32 = 16;
 /// Screen-space dilation added to the 2D covariance diagonal (gsplat `eps2d`, INRIA 0.3).
 pub const EPS2D: f32 = 0.3;
-/// Gaussian extent in standard deviations used for the tile footprint (INRIA, gsplat).
+/// Largest Gaussian extent in standard deviations of the tile footprint (INRIA, gsplat,
+/// DESIGN.md); fainter Gaussians get less ([`crate::reference::footprint_extent`]).
 pub const SIGMA_EXTENT: f32 = 3.0;
+/// Bits of each footprint half-width packed into the projected Gaussian (two share a u32),
+/// and the largest half-width in pixels that this holds.
+pub const RADIUS_BITS: u32 = 16;
+pub const RADIUS_MAX: u32 = (1 << RADIUS_BITS) - 1;
 /// Near and far planes: Gaussians with camera z outside are culled (gsplat defaults).
 pub const NEAR_PLANE: f32 = 0.01;
 pub const FAR_PLANE: f32 = 1e10;

@@ -6,7 +6,8 @@
 //!
 //! Stages, each public so that a GPU stage can be compared on its own:
 //! - [`project_gaussian`] / [`project_all`]: EWA projection (world → camera → screen), culling,
-//!   the conic, the 3-sigma radius and the tile bounding box.
+//!   the conic, the footprint (gsplat's tight box, opacity-aware, at most 3 sigma) and the
+//!   tile bounding box.
 //! - [`eval_sh`] / [`sh_basis`] / [`gaussian_colour`]: view-dependent colour, INRIA's real SH
 //!   basis up to degree 3, `+ 0.5`, clamped at 0.
 //! - [`tile_lists`]: per 16x16 tile, the Gaussians touching it, front to back.
@@ -22,7 +23,7 @@ use rayon::prelude::*;
 use crate::camera::Camera;
 use crate::constants::{
     ALPHA_MAX, ALPHA_MIN, EIGEN_DISCRIMINANT_MIN, EPS2D, FAR_PLANE, FOV_CLAMP_MARGIN, NEAR_PLANE,
-    SIGMA_EXTENT, TILE_SIZE, TRANSMITTANCE_MIN,
+    RADIUS_MAX, SIGMA_EXTENT, TILE_SIZE, TRANSMITTANCE_MIN,
 };
 use crate::gaussians::{sh_rest_coeffs, Gaussians, MAX_SH_DEGREE, SH_C0};
 use crate::output::RenderOutput;
@@ -59,8 +60,8 @@ pub struct Projected {
     pub conic: [f64; 3],
     /// Camera-space z of the mean (metres).
     pub depth: f64,
-    /// Screen-space radius in pixels: `ceil(SIGMA_EXTENT * sqrt(largest eigenvalue))`.
-    pub radius: f64,
+    /// Footprint half-widths `(x, y)` in whole pixels ([`footprint_radii`]).
+    pub radii: [f64; 2],
     /// `sigmoid(opacity logit)`.
     pub opacity: f64,
     /// First tile `(x, y)` touched, inclusive.
@@ -116,9 +117,30 @@ pub fn covariance3d(g: &Gaussians, i: usize) -> Option<DMat3> {
     Some(m * m.transpose())
 }
 
+/// Standard deviations within which a Gaussian of peak `opacity` reaches [`ALPHA_MIN`], at most
+/// [`SIGMA_EXTENT`] (gsplat's opacity-aware box, StopThePop arXiv 2402.00525 B.2): beyond it
+/// every pixel's alpha is below [`ALPHA_MIN`] and skipped anyway.
+pub fn footprint_extent(opacity: f64) -> f64 {
+    let below = (opacity / f64::from(ALPHA_MIN)).max(1.0).ln();
+    f64::from(SIGMA_EXTENT).min((2.0 * below).sqrt())
+}
+
+/// Footprint half-widths `(x, y)` in whole pixels of a Gaussian with the dilated 2D covariance
+/// `[[a, b], [b, c]]` and peak `opacity`: the bounding box of its ellipse at
+/// [`footprint_extent`] standard deviations, each side capped by the largest eigenvalue's
+/// (gsplat `fully_fused_projection`). 0 when the Gaussian is too faint to show.
+pub fn footprint_radii([a, b, c]: [f64; 3], opacity: f64) -> [f64; 2] {
+    let extent = footprint_extent(opacity);
+    let mid = 0.5 * (a + c);
+    let det = a * c - b * b;
+    let v1 = mid + (mid * mid - det).max(f64::from(EIGEN_DISCRIMINANT_MIN)).sqrt();
+    let r1 = extent * v1.sqrt();
+    [(extent * a.sqrt()).min(r1).ceil(), (extent * c.sqrt()).min(r1).ceil()]
+}
+
 /// Projects Gaussian `i` into `cam` (gsplat `fully_fused_projection`, pinhole). `None` when it
-/// is culled: outside the near/far planes, a degenerate 2D covariance, a zero radius, off the
-/// image, or an empty tile box.
+/// is culled: outside the near/far planes, a degenerate 2D covariance, a zero footprint (too
+/// faint to show), off the image, or an empty tile box.
 pub fn project_gaussian(g: &Gaussians, i: usize, cam: &Camera) -> Option<Projected> {
     let w2c = cam.w2c();
     project_with(g, i, cam, &DMat3::from_mat4(w2c), w2c.w_axis.truncate())
@@ -168,16 +190,19 @@ fn project_with(g: &Gaussians, i: usize, cam: &Camera, r_w2c: &DMat3, t_w2c: DVe
         return None;
     }
 
-    let mid = 0.5 * (a + c);
-    let v1 = mid + (mid * mid - det).max(f64::from(EIGEN_DISCRIMINANT_MIN)).sqrt();
-    let radius = (f64::from(SIGMA_EXTENT) * v1.sqrt()).ceil();
-    if !radius.is_finite() || radius <= 0.0 {
+    let opacity = sigmoid64(f64::from(g.opacity_logits[i]));
+    if !opacity.is_finite() {
         return None;
     }
-    if mean2d[0] + radius <= 0.0
-        || mean2d[0] - radius >= w
-        || mean2d[1] + radius <= 0.0
-        || mean2d[1] - radius >= h
+    let exact = footprint_radii([a, b, c], opacity);
+    if !exact.iter().all(|r| r.is_finite() && *r > 0.0) {
+        return None;
+    }
+    let radii = exact.map(|r| r.min(f64::from(RADIUS_MAX)));
+    if mean2d[0] + radii[0] <= 0.0
+        || mean2d[0] - radii[0] >= w
+        || mean2d[1] + radii[1] <= 0.0
+        || mean2d[1] - radii[1] >= h
     {
         return None;
     }
@@ -186,22 +211,17 @@ fn project_with(g: &Gaussians, i: usize, cam: &Camera, r_w2c: &DMat3, t_w2c: DVe
     let ts = f64::from(TILE_SIZE);
     let tile = |v: f64, n: u32| v.clamp(0.0, f64::from(n)) as u32;
     let tile_min = [
-        tile(((mean2d[0] - radius) / ts).floor(), tiles_x),
-        tile(((mean2d[1] - radius) / ts).floor(), tiles_y),
+        tile(((mean2d[0] - radii[0]) / ts).floor(), tiles_x),
+        tile(((mean2d[1] - radii[1]) / ts).floor(), tiles_y),
     ];
     let tile_max = [
-        tile(((mean2d[0] + radius) / ts).ceil(), tiles_x),
-        tile(((mean2d[1] + radius) / ts).ceil(), tiles_y),
+        tile(((mean2d[0] + radii[0]) / ts).ceil(), tiles_x),
+        tile(((mean2d[1] + radii[1]) / ts).ceil(), tiles_y),
     ];
     if tile_min[0] >= tile_max[0] || tile_min[1] >= tile_max[1] {
         return None;
     }
-
-    let opacity = sigmoid64(f64::from(g.opacity_logits[i]));
-    if !opacity.is_finite() {
-        return None;
-    }
-    Some(Projected { mean2d, conic, depth: z, radius, opacity, tile_min, tile_max })
+    Some(Projected { mean2d, conic, depth: z, radii, opacity, tile_min, tile_max })
 }
 
 /// [`project_gaussian`] for every Gaussian, in parallel: `[n]`, `None` where culled.
@@ -478,10 +498,11 @@ mod tests {
         assert!((p.depth - 2.0).abs() < 1e-12);
         assert!((p.conic[0] - 1.0 / s2).abs() < 1e-12 && (p.conic[2] - 1.0 / s2).abs() < 1e-12);
         assert!(p.conic[1].abs() < 1e-15);
-        // Isotropic: mid^2 - det = 0, so the discriminant floor applies.
-        let expect_r = (3.0 * (s2 + f64::from(EIGEN_DISCRIMINANT_MIN).sqrt()).sqrt()).ceil();
-        assert_eq!(p.radius, expect_r);
-        assert_eq!(p.radius, 16.0);
+        // Isotropic: each axis' variance is s2 (below the floored largest eigenvalue), and
+        // opacity 0.8 reaches 1/255 beyond 3 sigma, so the half-width is ceil(3 sqrt(s2)).
+        let expect_r = (3.0 * s2.sqrt()).ceil();
+        assert_eq!(p.radii, [expect_r; 2]);
+        assert_eq!(p.radii, [16.0; 2]);
         assert_eq!((p.tile_min, p.tile_max), ([1, 0], [3, 3]));
         let o = p.opacity;
         assert!((o - 0.8).abs() < 1e-6);
@@ -513,6 +534,85 @@ mod tests {
         assert_eq!(pix(&out, 47, 39).0, bg);
         // In an unlisted tile.
         assert_eq!(pix(&out, 5, 5), (bg, 0.0, 0.0));
+    }
+
+    #[test]
+    fn the_footprint_shrinks_with_opacity_and_follows_each_axis() {
+        // sigma_px = 5 px as above; a faint one reaches 1/255 at sqrt(2 ln(255 o)) sigma.
+        let faint = model(&[([0.0, 0.0, 2.0], [0.05; 3], ID, 0.05, [1.0; 3])]);
+        let p = project_gaussian(&faint, 0, &cam()).expect("visible");
+        let s2 = (F * scale(&faint, 0, 0) / 2.0).powi(2) + eps();
+        let extent = (2.0 * (p.opacity * 255.0).ln()).sqrt();
+        assert!(extent > 2.2 && extent < 2.3, "{extent}");
+        assert_eq!(p.radii, [(extent * s2.sqrt()).ceil(); 2]);
+        assert_eq!(p.radii, [12.0; 2]);
+        // Below 1/255 nowhere shows: culled.
+        let invisible = model(&[([0.0, 0.0, 2.0], [0.05; 3], ID, 0.003, [1.0; 3])]);
+        assert!(project_gaussian(&invisible, 0, &cam()).is_none());
+        // Long in x, thin in y (scales 0.1 and 0.01 m at 2 m: 10 and 1 px): each half-width
+        // from its own axis, not both from the long one.
+        let needle = model(&[([0.0, 0.0, 2.0], [0.1, 0.01, 0.01], ID, 0.9, [1.0; 3])]);
+        let p = project_gaussian(&needle, 0, &cam()).expect("visible");
+        let (sx2, sy2) = ((F * scale(&needle, 0, 0) / 2.0).powi(2) + eps(), (F * scale(&needle, 0, 1) / 2.0).powi(2) + eps());
+        assert_eq!(p.radii, [(3.0 * sx2.sqrt()).ceil(), (3.0 * sy2.sqrt()).ceil()]);
+        assert_eq!(p.radii, [31.0, 4.0]);
+        assert_eq!((p.tile_min, p.tile_max), ([0, 1], [4, 2]));
+    }
+
+    /// Composites every Gaussian at every pixel, front to back, with no tiles: the oracle
+    /// for the footprint (only the alpha threshold decides what shows).
+    fn render_without_tiles(g: &Gaussians, cam: &Camera) -> Vec<f64> {
+        let mut order: Vec<(usize, Projected)> =
+            (0..g.len()).filter_map(|i| project_gaussian_unbounded(g, i, cam).map(|p| (i, p))).collect();
+        order.sort_by(|a, b| a.1.depth.total_cmp(&b.1.depth).then(a.0.cmp(&b.0)));
+        let mut alpha = vec![0.0; (cam.width * cam.height) as usize];
+        for (k, a) in alpha.iter_mut().enumerate() {
+            let centre = [(k % cam.width as usize) as f64 + 0.5, (k / cam.width as usize) as f64 + 0.5];
+            let mut t = 1.0;
+            for (_, p) in &order {
+                let (dx, dy) = (p.mean2d[0] - centre[0], p.mean2d[1] - centre[1]);
+                let sigma = 0.5 * (p.conic[0] * dx * dx + p.conic[2] * dy * dy) + p.conic[1] * dx * dy;
+                let a = f64::from(ALPHA_MAX).min(p.opacity * (-sigma).exp());
+                if sigma < 0.0 || a < f64::from(ALPHA_MIN) {
+                    continue;
+                }
+                if t * (1.0 - a) <= f64::from(TRANSMITTANCE_MIN) {
+                    break;
+                }
+                t *= 1.0 - a;
+            }
+            *a = 1.0 - t;
+        }
+        alpha
+    }
+
+    /// [`project_gaussian`] with a footprint as large as the image, so nothing is cut by tiles.
+    fn project_gaussian_unbounded(g: &Gaussians, i: usize, cam: &Camera) -> Option<Projected> {
+        project_gaussian(g, i, cam).map(|p| Projected { radii: [f64::from(cam.width.max(cam.height)) * 2.0; 2], ..p })
+    }
+
+    #[test]
+    fn faint_gaussians_lose_nothing_to_their_footprint() {
+        // Below opacity ALPHA_MIN e^4.5 (0.35) the 3-sigma cap never binds: every pixel whose
+        // alpha reaches 1/255 lies in the footprint, so the tiled render equals one with no
+        // tiles, for round, long and thin Gaussians alike.
+        let cam = cam();
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(11);
+        let mut g = Gaussians::default();
+        for _ in 0..300 {
+            let z = rng.random_range(1.5..4.0f32);
+            g.means.push([rng.random_range(-0.6..0.6f32) * z / 2.0, rng.random_range(-0.45..0.45f32) * z / 2.0, z]);
+            g.log_scales.push([0; 3].map(|_| rng.random_range(0.002..0.08f32).ln()));
+            let q = DQuat::from_euler(glam::EulerRot::XYZ, rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0));
+            g.quats.push([q.w as f32, q.x as f32, q.y as f32, q.z as f32]);
+            g.opacity_logits.push(logit(rng.random_range(0.01..0.34f32)));
+            g.sh_dc.push([rgb_to_sh_dc(0.5); 3]);
+        }
+        let tiled = render_f64(&g, &cam, [0.0; 3]).alpha;
+        let free = render_without_tiles(&g, &cam);
+        let worst = tiled.iter().zip(&free).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        assert!(worst < 1e-12, "largest alpha difference {worst}");
+        assert!(free.iter().filter(|&&a| a > 0.5).count() > 100, "the scene must cover the image");
     }
 
     #[test]

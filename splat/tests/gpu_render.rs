@@ -210,10 +210,10 @@ fn intermediate_stages_match_their_cpu_twins() {
     for i in 0..g.len() {
         let gpu = dbg.projected[i];
         match reference::project_gaussian(&g, i, &cam) {
-            None => assert_eq!(gpu[7], 0.0, "Gaussian {i} culled on the CPU, radius {} on the GPU", gpu[7]),
+            None => assert_eq!(dbg.radii(i), [0, 0], "Gaussian {i} culled on the CPU, not on the GPU"),
             Some(p) => {
                 visible += 1;
-                assert_eq!(gpu[7] as f64, p.radius, "radius of {i}");
+                assert_eq!(dbg.radii(i).map(f64::from), p.radii, "footprint of {i}");
                 for (a, b) in [(gpu[0], p.mean2d[0]), (gpu[1], p.mean2d[1]), (gpu[2], p.depth), (gpu[3], p.opacity)] {
                     assert!((a as f64 - b).abs() <= 1e-4 * b.abs().max(1.0), "Gaussian {i}: {a} vs {b}");
                 }

@@ -35,7 +35,7 @@ fn a_wrong_binding_declaration_is_caught() {
 #[test]
 fn shader_constants_match_rust() {
     let f = |name: &str| common_constant(name).unwrap_or_else(|| panic!("{name} missing in common.wgsl"));
-    let pairs: [(&str, f64); 14] = [
+    let pairs: [(&str, f64); 16] = [
         ("TILE_SIZE", c::TILE_SIZE as f64),
         ("EPS2D", c::EPS2D as f64),
         ("SIGMA_EXTENT", c::SIGMA_EXTENT as f64),
@@ -50,6 +50,8 @@ fn shader_constants_match_rust() {
         ("LOSS_RUN", c::LOSS_RUN as f64),
         ("RADIX_BITS", c::RADIX_BITS as f64),
         ("RADIX_BUCKETS", c::RADIX_BUCKETS as f64),
+        ("RADIUS_BITS", c::RADIUS_BITS as f64),
+        ("RADIUS_MAX", c::RADIUS_MAX as f64),
     ];
     for (name, rust) in pairs {
         assert_eq!(f(name) as f32, rust as f32, "{name}: shader vs splat::constants");

@@ -544,7 +544,8 @@ impl Renderer {
 
 /// GPU buffers of the last frame, for tests that check one stage against its CPU twin.
 pub struct FrameDebug {
-    /// `[n]` projected Gaussians as 8 floats: x, y, depth, opacity, conic a, b, c, radius.
+    /// `[n]` projected Gaussians as 8 words: x, y, depth, opacity, conic a, b, c as floats,
+    /// then the footprint half-widths packed into a u32 ([`FrameDebug::radii`]).
     pub projected: Vec<[f32; 8]>,
     /// `[n]` colours (rgb, unused).
     pub colors: Vec<[f32; 4]>,
@@ -556,6 +557,14 @@ pub struct FrameDebug {
     pub isect_ids: Vec<u32>,
     /// `[m]` tile ids, sorted.
     pub isect_tiles: Vec<u32>,
+}
+
+impl FrameDebug {
+    /// Footprint half-widths `(x, y)` in pixels of projected Gaussian `i`; `[0, 0]` if culled.
+    pub fn radii(&self, i: usize) -> [u32; 2] {
+        let packed = self.projected[i][7].to_bits();
+        [packed & crate::constants::RADIUS_MAX, packed >> crate::constants::RADIUS_BITS]
+    }
 }
 
 impl Renderer {
