@@ -5,7 +5,7 @@
 // One thread.
 
 // Keys per radix-sort workgroup (radix_sort.wgsl SORT_BLOCK; splat::constants::sort_block).
-#if LONG_SORT_RUNS
+#if LONG_RUNS
 const SORT_BLOCK_KEYS: u32 = 16384u;
 #else
 const SORT_BLOCK_KEYS: u32 = 4096u;

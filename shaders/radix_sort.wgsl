@@ -27,7 +27,7 @@ struct SortParams {
 // Keys per thread and per workgroup block (splat::constants::SORT_KEYS_PER_THREAD, and
 // SORT_KEYS_PER_THREAD_CPU on CPU adapters, where the per-block scan and barriers cost more
 // than the keys).
-#if LONG_SORT_RUNS
+#if LONG_RUNS
 const KEYS_PER_THREAD: u32 = 64u;
 #else
 const KEYS_PER_THREAD: u32 = 16u;

@@ -40,10 +40,21 @@ pub const RADIX_BITS: u32 = 4;
 pub const RADIX_BUCKETS: u32 = 1 << RADIX_BITS;
 /// Keys each thread of a radix-sort pass owns on a GPU.
 pub const SORT_KEYS_PER_THREAD: u32 = 16;
-/// Keys each thread owns on a CPU adapter (`#if LONG_SORT_RUNS`): lavapipe runs each block's
+/// Keys each thread owns on a CPU adapter (`#if LONG_RUNS`): lavapipe runs each block's
 /// scan through workgroup memory and its barriers as scalar loops and coroutine switches, which
 /// cost more than the keys, so fewer, longer blocks sort 1.7-1.8x faster there (session 17).
 pub const SORT_KEYS_PER_THREAD_CPU: u32 = 64;
+
+/// Elements each thread of the prefix sum owns on a GPU (`shaders/prefix_sum.wgsl`).
+pub const SCAN_RUN: u32 = 1;
+/// Elements each thread owns on a CPU adapter (`#if LONG_RUNS`), for the reason of
+/// [`SORT_KEYS_PER_THREAD_CPU`] (session 18).
+pub const SCAN_RUN_CPU: u32 = 16;
+
+/// Elements per workgroup block of the prefix sum (`SCAN_BLOCK` in `prefix_sum.wgsl`).
+pub const fn scan_block(long_runs: bool) -> u32 {
+    WG_SIZE * if long_runs { SCAN_RUN_CPU } else { SCAN_RUN }
+}
 
 /// Keys per workgroup block of a radix-sort pass (`SORT_BLOCK` in `radix_sort.wgsl`).
 pub const fn sort_block(long_runs: bool) -> u32 {

@@ -243,8 +243,8 @@ fn the_radix_sort_matches_a_cpu_stable_sort() {
     use splat::gpu::kernels::{Kernels, ShaderFeatures};
     let r = renderer();
     // Both block sizes (GPUs' and CPU adapters'), each over several blocks.
-    for long_sort_runs in [false, true] {
-        let kernels = Kernels::new(&r.ctx.device, ShaderFeatures { long_sort_runs, ..ShaderFeatures::of(&r.ctx) });
+    for long_runs in [false, true] {
+        let kernels = Kernels::new(&r.ctx.device, ShaderFeatures { long_runs, ..ShaderFeatures::of(&r.ctx) });
         let mut rng = rand_pcg::Pcg64::seed_from_u64(3);
         for &(n, bits, range) in &[(1usize, 32u32, u32::MAX), (255, 8, 7), (256, 32, 1000), (257, 9, 300), (70_000, 32, u32::MAX), (100_003, 12, 4000)] {
             let keys: Vec<u32> = (0..n).map(|_| rng.random_range(0..=range)).collect();
@@ -253,20 +253,26 @@ fn the_radix_sort_matches_a_cpu_stable_sort() {
             let mut expected: Vec<(u32, u32)> = keys.iter().copied().zip(values.iter().copied()).collect();
             expected.sort_by_key(|&(k, _)| k); // std's sort_by_key is stable
             let got: Vec<(u32, u32)> = k.into_iter().zip(v).collect();
-            assert_eq!(got, expected, "n {n}, bits {bits}, long_sort_runs {long_sort_runs}");
+            assert_eq!(got, expected, "n {n}, bits {bits}, long_runs {long_runs}");
         }
     }
 }
 
 #[test]
 fn the_prefix_sum_matches_a_cpu_running_sum() {
+    use splat::gpu::kernels::{Kernels, ShaderFeatures};
     let r = renderer();
-    let mut rng = rand_pcg::Pcg64::seed_from_u64(4);
-    for &n in &[1usize, 256, 257, 65_536, 300_001] {
-        let data: Vec<u32> = (0..n).map(|_| rng.random_range(0..20)).collect();
-        let got = scan::exclusive_scan(&r.ctx, r.kernels(), &data);
-        let expected: Vec<u32> = data.iter().scan(0u32, |acc, &x| { let v = *acc; *acc += x; Some(v) }).collect();
-        assert_eq!(got, expected, "n {n}");
+    // Both block sizes (GPUs': one element per thread; CPU adapters': runs), each over
+    // lengths around one block and over several levels.
+    for long_runs in [false, true] {
+        let kernels = Kernels::new(&r.ctx.device, ShaderFeatures { long_runs, ..ShaderFeatures::of(&r.ctx) });
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(4);
+        for &n in &[1usize, 15, 17, 256, 257, 4095, 4096, 4097, 65_536, 300_001] {
+            let data: Vec<u32> = (0..n).map(|_| rng.random_range(0..20)).collect();
+            let got = scan::exclusive_scan(&r.ctx, &kernels, &data);
+            let expected: Vec<u32> = data.iter().scan(0u32, |acc, &x| { let v = *acc; *acc += x; Some(v) }).collect();
+            assert_eq!(got, expected, "n {n}, long_runs {long_runs}");
+        }
     }
 }
 

@@ -61,17 +61,20 @@ fn shader_constants_match_rust() {
 
 #[test]
 fn kernel_local_constants_match_rust() {
-    use splat::gpu::kernels::{kernel_constant, BENCH_FMA, ISECT_ARGS, SORT_SCATTER};
+    use splat::gpu::kernels::{kernel_constant, BENCH_FMA, ISECT_ARGS, SCAN_BLOCKS, SORT_SCATTER};
     let get = |spec, name| kernel_constant(spec, name).unwrap_or_else(|| panic!("{name} missing"));
     assert_eq!(get(&BENCH_FMA, "FMA_ITERS") as u64, splat::gpu::kernels::BENCH_FMA_ITERS);
     assert_eq!(get(&BENCH_FMA, "FMA_CHAINS") as u64, splat::gpu::kernels::BENCH_FMA_CHAINS);
-    for long_sort_runs in [false, true] {
-        let f = splat::gpu::kernels::ShaderFeatures { long_sort_runs, ..Default::default() };
+    for long_runs in [false, true] {
+        let f = splat::gpu::kernels::ShaderFeatures { long_runs, ..Default::default() };
         let get = |spec, name| splat::gpu::kernels::kernel_constant_with(spec, f, name).unwrap_or_else(|| panic!("{name} missing"));
-        let per_thread = if long_sort_runs { c::SORT_KEYS_PER_THREAD_CPU } else { c::SORT_KEYS_PER_THREAD };
+        let per_thread = if long_runs { c::SORT_KEYS_PER_THREAD_CPU } else { c::SORT_KEYS_PER_THREAD };
         assert_eq!(get(&SORT_SCATTER, "KEYS_PER_THREAD") as u32, per_thread);
         assert_eq!(get(&SORT_SCATTER, "SORT_BLOCK") as u32, f.sort_block());
         assert_eq!(get(&ISECT_ARGS, "SORT_BLOCK_KEYS") as u32, f.sort_block());
+        let scan_run = if long_runs { c::SCAN_RUN_CPU } else { c::SCAN_RUN };
+        assert_eq!(get(&SCAN_BLOCKS, "SCAN_RUN") as u32, scan_run);
+        assert_eq!(get(&SCAN_BLOCKS, "SCAN_BLOCK") as u32, f.scan_block());
         // The scatter's per-thread digit counts are 16-bit halves: a block must stay below 2^16.
         assert!(f.sort_block() < 1 << 16);
     }

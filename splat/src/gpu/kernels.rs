@@ -180,9 +180,10 @@ pub struct ShaderFeatures {
     /// The walk's backward sums over the subgroup by constant-lane broadcasts (`#if
     /// LANE_SUMS`; [`crate::gpu::lane_sums_fit`]).
     pub lane_sums: bool,
-    /// The radix sort gives each thread [`crate::constants::SORT_KEYS_PER_THREAD_CPU`] keys
-    /// (`#if LONG_SORT_RUNS`; CPU adapters).
-    pub long_sort_runs: bool,
+    /// The radix sort and the prefix sum give each thread a long serial run
+    /// ([`crate::constants::SORT_KEYS_PER_THREAD_CPU`] keys, [`crate::constants::SCAN_RUN_CPU`]
+    /// elements; `#if LONG_RUNS`; CPU adapters).
+    pub long_runs: bool,
     /// Which rasterizer kernels to build (a choice of file, not an `#if` flag).
     pub rasterizer: crate::gpu::Rasterizer,
 }
@@ -195,7 +196,7 @@ impl ShaderFeatures {
             float_atomics: false,
             subgroups: false,
             lane_sums: false,
-            long_sort_runs: false,
+            long_runs: false,
             rasterizer: crate::gpu::Rasterizer::Workgroup,
         };
         let mut all = [none; 16];
@@ -204,7 +205,7 @@ impl ShaderFeatures {
             all[i].float_atomics = i & 1 != 0;
             all[i].subgroups = i & 2 != 0;
             all[i].lane_sums = i & 4 != 0;
-            all[i].long_sort_runs = i & 8 != 0;
+            all[i].long_runs = i & 8 != 0;
             i += 1;
         }
         all
@@ -216,14 +217,19 @@ impl ShaderFeatures {
             float_atomics: ctx.float_atomics,
             subgroups: ctx.subgroups,
             lane_sums: crate::gpu::lane_sums_fit(&ctx.info, ctx.subgroups),
-            long_sort_runs: ctx.info.device_type == wgpu::DeviceType::Cpu,
+            long_runs: ctx.info.device_type == wgpu::DeviceType::Cpu,
             rasterizer: ctx.rasterizer,
         }
     }
 
     /// Keys per workgroup block of the radix sort built with these features.
     pub fn sort_block(&self) -> u32 {
-        crate::constants::sort_block(self.long_sort_runs)
+        crate::constants::sort_block(self.long_runs)
+    }
+
+    /// Elements per workgroup block of the prefix sum built with these features.
+    pub fn scan_block(&self) -> u32 {
+        crate::constants::scan_block(self.long_runs)
     }
 
     fn flag(&self, name: &str) -> Option<bool> {
@@ -231,7 +237,7 @@ impl ShaderFeatures {
             "FLOAT_ATOMICS" => Some(self.float_atomics),
             "SUBGROUPS" => Some(self.subgroups),
             "LANE_SUMS" => Some(self.lane_sums),
-            "LONG_SORT_RUNS" => Some(self.long_sort_runs),
+            "LONG_RUNS" => Some(self.long_runs),
             _ => None,
         }
     }

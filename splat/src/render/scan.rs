@@ -1,9 +1,9 @@
 //! Multi-level exclusive prefix sum over a u32 buffer (`shaders/prefix_sum.wgsl`).
 //!
-//! Level k scans blocks of `WG_SIZE` of its data in place and writes block totals into level
-//! k+1's data; the top level fits one block. Offsets are then added back top-down.
+//! Level k scans blocks of its data in place ([`crate::gpu::kernels::ShaderFeatures::scan_block`]
+//! elements each) and writes block totals into level k+1's data; the top level fits one block.
+//! Offsets are then added back top-down.
 
-use crate::constants::WG_SIZE;
 use crate::gpu::buffers;
 use crate::gpu::kernels::Kernels;
 use crate::gpu::uniforms::LengthParams;
@@ -17,6 +17,8 @@ struct Level {
 
 /// A prefix sum planned for one buffer and a fixed length.
 pub struct ScanPlan {
+    /// Elements per workgroup block.
+    block: u32,
     levels: Vec<Level>,
     _sums: Vec<wgpu::Buffer>,
 }
@@ -24,11 +26,12 @@ pub struct ScanPlan {
 impl ScanPlan {
     /// Plans an exclusive scan of the first `n` u32 of `data`, in place.
     pub fn new(device: &wgpu::Device, kernels: &Kernels, data: &wgpu::Buffer, n: u32) -> Self {
+        let block = kernels.features.scan_block();
         let mut levels = Vec::new();
         let mut sums = Vec::new();
         let mut len = n;
         loop {
-            let blocks = len.div_ceil(WG_SIZE).max(1);
+            let blocks = len.div_ceil(block).max(1);
             let sum_buf = buffers::storage(device, "scan_block_sums", blocks as u64 * 4);
             let params = buffers::uniform_init(device, "scan_params", &LengthParams { n: len, pad: [0; 3] });
             let level_data = sums.last().unwrap_or(data);
@@ -40,20 +43,20 @@ impl ScanPlan {
             }
             len = blocks;
         }
-        ScanPlan { levels, _sums: sums }
+        ScanPlan { block, levels, _sums: sums }
     }
 
     /// Records the scan into a compute pass.
     pub fn encode(&self, kernels: &Kernels, pass: &mut wgpu::ComputePass<'_>) {
         pass.set_pipeline(&kernels.scan_blocks.pipeline);
         for level in &self.levels {
-            let (x, y) = crate::gpu::grid(level.n.div_ceil(WG_SIZE).max(1));
+            let (x, y) = crate::gpu::grid(level.n.div_ceil(self.block).max(1));
             pass.set_bind_group(0, &level.bind_group, &[]);
             pass.dispatch_workgroups(x, y, 1);
         }
         pass.set_pipeline(&kernels.add_block_offsets.pipeline);
         for level in self.levels.iter().rev().skip(1) {
-            let (x, y) = crate::gpu::grid(level.n.div_ceil(WG_SIZE).max(1));
+            let (x, y) = crate::gpu::grid(level.n.div_ceil(self.block).max(1));
             pass.set_bind_group(0, &level.bind_group, &[]);
             pass.dispatch_workgroups(x, y, 1);
         }
