@@ -1,10 +1,11 @@
 // One pass of a stable LSD radix sort of (u32 key, u32 value) pairs on RADIX_BITS key bits.
 // A workgroup owns a block of SORT_BLOCK keys; thread t owns the KEYS_PER_THREAD consecutive
 // keys at t * KEYS_PER_THREAD of the block (a CPU-friendly layout: serial per thread, no
-// per-key barrier). `sort_histogram` counts digits per block into a digit-major table, the
-// host scans it (prefix_sum.wgsl), and `sort_scatter` gives each key its block's offset for
-// its digit plus the count of equal digits before it in block order (threads before it, then
-// keys before it in its own run), which makes every pass stable.
+// per-key barrier). `sort_histogram` counts digits per block into a digit-major table (and
+// keeps each thread's own counts for the scatter, which then need not read its keys twice),
+// the host scans it (prefix_sum.wgsl), and `sort_scatter` gives each key its block's offset
+// for its digit plus the count of equal digits before it in block order (threads before it,
+// then keys before it in its own run), which makes every pass stable.
 // The key count is read from a buffer so a pass can run over a GPU-computed length.
 // CPU twin: a stable sort by key (splat::render::sort tests).
 
@@ -23,6 +24,8 @@ struct SortParams {
 @group(0) @binding(4) var<storage, read_write> hist: array<u32>;    // [RADIX_BUCKETS][blocks]
 @group(0) @binding(5) var<storage, read_write> keys_out: array<u32>;   // [n]
 @group(0) @binding(6) var<storage, read_write> values_out: array<u32>; // [n]
+// Each thread's digit counts (Counters, packed), [blocks][WG_SIZE][2].
+@group(0) @binding(7) var<storage, read_write> thread_counts: array<vec4<u32>>;
 
 // Keys per thread and per workgroup block (splat::constants::SORT_KEYS_PER_THREAD, and
 // SORT_KEYS_PER_THREAD_CPU on CPU adapters, where the per-block scan and barriers cost more
@@ -93,6 +96,9 @@ fn sort_histogram(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
     workgroupBarrier();
     let start = block * SORT_BLOCK + lid * KEYS_PER_THREAD;
     let c = count_run(start, min(start + KEYS_PER_THREAD, n));
+    let slot = 2u * (block * WG_SIZE + lid);
+    thread_counts[slot] = c.lo;
+    thread_counts[slot + 1u] = c.hi;
     for (var d = 0u; d < RADIX_BUCKETS; d++) {
         let k = counter(c, d);
         if k > 0u {
@@ -120,7 +126,8 @@ fn sort_scatter(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) 
 
     // Inclusive scan over threads of the packed counts (Hillis-Steele); halves never carry
     // into each other since a block holds SORT_BLOCK < 2^16 keys.
-    let own = count_run(start, end);
+    let slot = 2u * (block * WG_SIZE + lid);
+    let own = Counters(thread_counts[slot], thread_counts[slot + 1u]);
     wg_lo[lid] = own.lo;
     wg_hi[lid] = own.hi;
     workgroupBarrier();

@@ -91,7 +91,7 @@ pub const TILE_KEYS: KernelSpec = KernelSpec {
     entry: "tile_keys",
     bindings: &[CAMERA, ISECT, R, R, R, W, W],
 };
-const SORT_BINDINGS: &[Binding] = &[SORT, R, R, R, W, W, W];
+const SORT_BINDINGS: &[Binding] = &[SORT, R, R, R, W, W, W, W];
 pub const SORT_HISTOGRAM: KernelSpec = KernelSpec {
     file: "radix_sort.wgsl",
     source: shader!("radix_sort.wgsl"),

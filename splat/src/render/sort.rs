@@ -1,10 +1,14 @@
 //! Stable LSD radix sort of (u32 key, u32 value) pairs on the GPU (`shaders/radix_sort.wgsl`),
 //! `RADIX_BITS` bits per pass, ping-ponging between two buffer pairs.
 
-use crate::constants::{RADIX_BITS, RADIX_BUCKETS};
+use crate::constants::{RADIX_BITS, RADIX_BUCKETS, WG_SIZE};
 use crate::gpu::buffers;
 use crate::gpu::kernels::Kernels;
 use crate::gpu::uniforms::SortParams;
+
+/// Bytes of one thread's digit counts kept from the histogram for the scatter: the
+/// `RADIX_BUCKETS` 16-bit counts as two `vec4<u32>` (`Counters` in `radix_sort.wgsl`).
+const THREAD_COUNTS_BYTES: u64 = RADIX_BUCKETS as u64 * 2;
 
 /// How many workgroups a sort pass launches.
 pub enum SortDispatch<'a> {
@@ -23,6 +27,7 @@ pub struct SortPlan {
     scan: super::scan::ScanPlan,
     _params: Vec<wgpu::Buffer>,
     _hist: wgpu::Buffer,
+    _thread_counts: wgpu::Buffer,
 }
 
 /// Number of passes needed for keys of `bits` significant bits.
@@ -48,6 +53,7 @@ impl SortPlan {
         let hist_len = RADIX_BUCKETS * blocks;
         let hist = buffers::storage(device, "sort_hist", hist_len as u64 * 4);
         let scan = super::scan::ScanPlan::new(device, kernels, &hist, hist_len);
+        let thread_counts = buffers::storage(device, "sort_thread_counts", blocks as u64 * WG_SIZE as u64 * THREAD_COUNTS_BYTES);
         let mut params = Vec::new();
         let mut passes = Vec::new();
         for p in 0..passes_for_bits(bits) {
@@ -62,11 +68,12 @@ impl SortPlan {
                 hist.as_entire_binding(),
                 keys[dst].as_entire_binding(),
                 values[dst].as_entire_binding(),
+                thread_counts.as_entire_binding(),
             ];
             passes.push(kernels.sort_histogram.bind_resources(device, &resources));
             params.push(buf);
         }
-        SortPlan { capacity, sort_block, passes, scan, _params: params, _hist: hist }
+        SortPlan { capacity, sort_block, passes, scan, _params: params, _hist: hist, _thread_counts: thread_counts }
     }
 
     /// Which of the two buffer pairs holds the sorted result.
