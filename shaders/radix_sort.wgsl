@@ -24,25 +24,28 @@ struct SortParams {
 @group(0) @binding(4) var<storage, read_write> hist: array<u32>;    // [RADIX_BUCKETS][blocks]
 @group(0) @binding(5) var<storage, read_write> keys_out: array<u32>;   // [n]
 @group(0) @binding(6) var<storage, read_write> values_out: array<u32>; // [n]
-// Each thread's digit counts (Counters, packed), [blocks][WG_SIZE][2].
+// Each thread's digit counts (Counters, packed), [blocks][SORT_WG][2].
 @group(0) @binding(7) var<storage, read_write> thread_counts: array<vec4<u32>>;
 
-// Keys per thread and per workgroup block (splat::constants::SORT_KEYS_PER_THREAD, and
-// SORT_KEYS_PER_THREAD_CPU on CPU adapters, where the per-block scan and barriers cost more
-// than the keys).
+// Keys per thread, threads per workgroup, and keys per workgroup block
+// (splat::constants::SORT_KEYS_PER_THREAD, SORT_THREADS; their _CPU twins on CPU adapters,
+// where the scan over a block's threads in workgroup memory and its barriers cost more than
+// the keys, so a block is fewer threads with longer runs).
 #if LONG_RUNS
-const KEYS_PER_THREAD: u32 = 64u;
+const KEYS_PER_THREAD: u32 = 256u;
+const SORT_WG: u32 = 64u;
 #else
 const KEYS_PER_THREAD: u32 = 16u;
+const SORT_WG: u32 = 256u;
 #endif
-const SORT_BLOCK: u32 = WG_SIZE * KEYS_PER_THREAD;
+const SORT_BLOCK: u32 = SORT_WG * KEYS_PER_THREAD;
 // Per-thread digit counts fit 16 bits, so two digits share a u32 and 16 digits two vec4s.
 const HALF_BITS: u32 = 16u;
 const HALF_MASK: u32 = 0xffffu;
 
 var<workgroup> wg_hist: array<atomic<u32>, RADIX_BUCKETS>;
-var<workgroup> wg_lo: array<vec4<u32>, WG_SIZE>; // digits 0..7, two per component
-var<workgroup> wg_hi: array<vec4<u32>, WG_SIZE>; // digits 8..15
+var<workgroup> wg_lo: array<vec4<u32>, SORT_WG>; // digits 0..7, two per component
+var<workgroup> wg_hi: array<vec4<u32>, SORT_WG>; // digits 8..15
 var<workgroup> wg_offsets: array<u32, RADIX_BUCKETS>;
 
 fn num_blocks(n: u32) -> u32 {
@@ -85,7 +88,7 @@ fn count_run(start: u32, end: u32) -> Counters {
     return c;
 }
 
-@compute @workgroup_size(WG_SIZE)
+@compute @workgroup_size(SORT_WG)
 fn sort_histogram(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                   @builtin(local_invocation_index) lid: u32) {
     let block = block_index(wid, nwg);
@@ -96,7 +99,7 @@ fn sort_histogram(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
     workgroupBarrier();
     let start = block * SORT_BLOCK + lid * KEYS_PER_THREAD;
     let c = count_run(start, min(start + KEYS_PER_THREAD, n));
-    let slot = 2u * (block * WG_SIZE + lid);
+    let slot = 2u * (block * SORT_WG + lid);
     thread_counts[slot] = c.lo;
     thread_counts[slot + 1u] = c.hi;
     for (var d = 0u; d < RADIX_BUCKETS; d++) {
@@ -112,7 +115,7 @@ fn sort_histogram(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups
     }
 }
 
-@compute @workgroup_size(WG_SIZE)
+@compute @workgroup_size(SORT_WG)
 fn sort_scatter(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                 @builtin(local_invocation_index) lid: u32) {
     let block = block_index(wid, nwg);
@@ -126,12 +129,12 @@ fn sort_scatter(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) 
 
     // Inclusive scan over threads of the packed counts (Hillis-Steele); halves never carry
     // into each other since a block holds SORT_BLOCK < 2^16 keys.
-    let slot = 2u * (block * WG_SIZE + lid);
+    let slot = 2u * (block * SORT_WG + lid);
     let own = Counters(thread_counts[slot], thread_counts[slot + 1u]);
     wg_lo[lid] = own.lo;
     wg_hi[lid] = own.hi;
     workgroupBarrier();
-    for (var offset = 1u; offset < WG_SIZE; offset = offset * 2u) {
+    for (var offset = 1u; offset < SORT_WG; offset = offset * 2u) {
         var lo = wg_lo[lid];
         var hi = wg_hi[lid];
         if lid >= offset {

@@ -38,12 +38,15 @@ pub const LOSS_RUN: u32 = 4;
 /// Key bits per radix-sort pass, and the bucket count that follows.
 pub const RADIX_BITS: u32 = 4;
 pub const RADIX_BUCKETS: u32 = 1 << RADIX_BITS;
-/// Keys each thread of a radix-sort pass owns on a GPU.
+/// Keys each thread of a radix-sort pass owns on a GPU, and threads per workgroup.
 pub const SORT_KEYS_PER_THREAD: u32 = 16;
-/// Keys each thread owns on a CPU adapter (`#if LONG_RUNS`): lavapipe runs each block's
-/// scan through workgroup memory and its barriers as scalar loops and coroutine switches, which
-/// cost more than the keys, so fewer, longer blocks sort 1.7-1.8x faster there (session 17).
-pub const SORT_KEYS_PER_THREAD_CPU: u32 = 64;
+pub const SORT_THREADS: u32 = 256;
+/// The same on a CPU adapter (`#if LONG_RUNS`): lavapipe runs each block's scan over its threads
+/// through workgroup memory and its barriers as scalar loops and coroutine switches, which cost
+/// more than the keys, so a block is fewer threads with longer runs (session 17: 256 threads of
+/// 64 keys, 1.7-1.8x faster than 16; session 18: 64 threads of 256 keys).
+pub const SORT_KEYS_PER_THREAD_CPU: u32 = 256;
+pub const SORT_THREADS_CPU: u32 = 64;
 
 /// Elements each thread of the prefix sum owns on a GPU (`shaders/prefix_sum.wgsl`).
 pub const SCAN_RUN: u32 = 1;
@@ -56,9 +59,14 @@ pub const fn scan_block(long_runs: bool) -> u32 {
     WG_SIZE * if long_runs { SCAN_RUN_CPU } else { SCAN_RUN }
 }
 
+/// Threads per workgroup of a radix-sort pass (`SORT_WG` in `radix_sort.wgsl`).
+pub const fn sort_threads(long_runs: bool) -> u32 {
+    if long_runs { SORT_THREADS_CPU } else { SORT_THREADS }
+}
+
 /// Keys per workgroup block of a radix-sort pass (`SORT_BLOCK` in `radix_sort.wgsl`).
 pub const fn sort_block(long_runs: bool) -> u32 {
-    WG_SIZE * if long_runs { SORT_KEYS_PER_THREAD_CPU } else { SORT_KEYS_PER_THREAD }
+    sort_threads(long_runs) * if long_runs { SORT_KEYS_PER_THREAD_CPU } else { SORT_KEYS_PER_THREAD }
 }
 /// Depth key of a culled Gaussian: sorts after every positive float.
 pub const CULLED_KEY: u32 = u32::MAX;

@@ -71,6 +71,9 @@ fn kernel_local_constants_match_rust() {
         let per_thread = if long_runs { c::SORT_KEYS_PER_THREAD_CPU } else { c::SORT_KEYS_PER_THREAD };
         assert_eq!(get(&SORT_SCATTER, "KEYS_PER_THREAD") as u32, per_thread);
         assert_eq!(get(&SORT_SCATTER, "SORT_BLOCK") as u32, f.sort_block());
+        assert_eq!(get(&SORT_SCATTER, "SORT_WG") as u32, f.sort_threads());
+        // One thread per digit clears and writes a block's histogram.
+        assert!(f.sort_threads() >= c::RADIX_BUCKETS);
         assert_eq!(get(&ISECT_ARGS, "SORT_BLOCK_KEYS") as u32, f.sort_block());
         let scan_run = if long_runs { c::SCAN_RUN_CPU } else { c::SCAN_RUN };
         assert_eq!(get(&SCAN_BLOCKS, "SCAN_RUN") as u32, scan_run);

@@ -227,6 +227,11 @@ impl ShaderFeatures {
         crate::constants::sort_block(self.long_runs)
     }
 
+    /// Threads per workgroup of the radix sort built with these features.
+    pub fn sort_threads(&self) -> u32 {
+        crate::constants::sort_threads(self.long_runs)
+    }
+
     /// Elements per workgroup block of the prefix sum built with these features.
     pub fn scan_block(&self) -> u32 {
         crate::constants::scan_block(self.long_runs)

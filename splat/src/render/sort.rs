@@ -1,7 +1,7 @@
 //! Stable LSD radix sort of (u32 key, u32 value) pairs on the GPU (`shaders/radix_sort.wgsl`),
 //! `RADIX_BITS` bits per pass, ping-ponging between two buffer pairs.
 
-use crate::constants::{RADIX_BITS, RADIX_BUCKETS, WG_SIZE};
+use crate::constants::{RADIX_BITS, RADIX_BUCKETS};
 use crate::gpu::buffers;
 use crate::gpu::kernels::Kernels;
 use crate::gpu::uniforms::SortParams;
@@ -53,7 +53,8 @@ impl SortPlan {
         let hist_len = RADIX_BUCKETS * blocks;
         let hist = buffers::storage(device, "sort_hist", hist_len as u64 * 4);
         let scan = super::scan::ScanPlan::new(device, kernels, &hist, hist_len);
-        let thread_counts = buffers::storage(device, "sort_thread_counts", blocks as u64 * WG_SIZE as u64 * THREAD_COUNTS_BYTES);
+        let threads = kernels.features.sort_threads() as u64;
+        let thread_counts = buffers::storage(device, "sort_thread_counts", blocks as u64 * threads * THREAD_COUNTS_BYTES);
         let mut params = Vec::new();
         let mut passes = Vec::new();
         for p in 0..passes_for_bits(bits) {
