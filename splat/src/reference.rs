@@ -560,10 +560,13 @@ mod tests {
     }
 
     /// Composites every Gaussian at every pixel, front to back, with no tiles: the oracle
-    /// for the footprint (only the alpha threshold decides what shows).
+    /// for the footprint (only the alpha threshold decides what shows). Every Gaussian must
+    /// project: the caller keeps their centres on the image, so no culling decision rests on
+    /// the footprint under test.
     fn render_without_tiles(g: &Gaussians, cam: &Camera) -> Vec<f64> {
-        let mut order: Vec<(usize, Projected)> =
-            (0..g.len()).filter_map(|i| project_gaussian_unbounded(g, i, cam).map(|p| (i, p))).collect();
+        let mut order: Vec<(usize, Projected)> = (0..g.len())
+            .map(|i| (i, project_gaussian(g, i, cam).unwrap_or_else(|| panic!("Gaussian {i} culled"))))
+            .collect();
         order.sort_by(|a, b| a.1.depth.total_cmp(&b.1.depth).then(a.0.cmp(&b.0)));
         let mut alpha = vec![0.0; (cam.width * cam.height) as usize];
         for (k, a) in alpha.iter_mut().enumerate() {
@@ -586,22 +589,19 @@ mod tests {
         alpha
     }
 
-    /// [`project_gaussian`] with a footprint as large as the image, so nothing is cut by tiles.
-    fn project_gaussian_unbounded(g: &Gaussians, i: usize, cam: &Camera) -> Option<Projected> {
-        project_gaussian(g, i, cam).map(|p| Projected { radii: [f64::from(cam.width.max(cam.height)) * 2.0; 2], ..p })
-    }
-
     #[test]
     fn faint_gaussians_lose_nothing_to_their_footprint() {
         // Below opacity ALPHA_MIN e^4.5 (0.35) the 3-sigma cap never binds: every pixel whose
         // alpha reaches 1/255 lies in the footprint, so the tiled render equals one with no
-        // tiles, for round, long and thin Gaussians alike.
+        // tiles, for round, long and thin Gaussians alike. Centres lie on the image (|x/z| <
+        // 0.15, |y/z| < 0.11 against half-widths 0.16 and 0.12), so none is culled off it;
+        // their footprints still run over its edges.
         let cam = cam();
         let mut rng = rand_pcg::Pcg64::seed_from_u64(11);
         let mut g = Gaussians::default();
         for _ in 0..300 {
             let z = rng.random_range(1.5..4.0f32);
-            g.means.push([rng.random_range(-0.6..0.6f32) * z / 2.0, rng.random_range(-0.45..0.45f32) * z / 2.0, z]);
+            g.means.push([rng.random_range(-0.15..0.15f32) * z, rng.random_range(-0.11..0.11f32) * z, z]);
             g.log_scales.push([0; 3].map(|_| rng.random_range(0.002..0.08f32).ln()));
             let q = DQuat::from_euler(glam::EulerRot::XYZ, rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0));
             g.quats.push([q.w as f32, q.x as f32, q.y as f32, q.z as f32]);
