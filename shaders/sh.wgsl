@@ -5,13 +5,28 @@
 @group(0) @binding(0) var<uniform> camera: Camera;
 @group(0) @binding(1) var<storage, read> means: array<f32>;   // [n][3]
 @group(0) @binding(2) var<storage, read> sh_dc: array<f32>;   // [n][3]
-@group(0) @binding(3) var<storage, read> sh_rest: array<f32>; // [n][(deg+1)^2 - 1][3]
-@group(0) @binding(4) var<storage, read_write> colors: array<vec4<f32>>; // [n], w unused
+// The SH rest coefficients by band (one buffer each, so that none exceeds a 128 MiB binding
+// at 1M Gaussians): band l is [n][2l + 1][3]; a band above the model's degree is unused.
+@group(0) @binding(3) var<storage, read> sh_band1: array<f32>; // [n][3][3]
+@group(0) @binding(4) var<storage, read> sh_band2: array<f32>; // [n][5][3]
+@group(0) @binding(5) var<storage, read> sh_band3: array<f32>; // [n][7][3]
+@group(0) @binding(6) var<storage, read_write> colors: array<vec4<f32>>; // [n], w unused
 
 
-fn rest(base: u32, k: u32) -> vec3<f32> {
-    let j = base + 3u * k;
-    return vec3<f32>(sh_rest[j], sh_rest[j + 1u], sh_rest[j + 2u]);
+// Coefficient k of Gaussian i's band 1, 2 or 3.
+fn band1(i: u32, k: u32) -> vec3<f32> {
+    let j = 3u * (3u * i + k);
+    return vec3<f32>(sh_band1[j], sh_band1[j + 1u], sh_band1[j + 2u]);
+}
+
+fn band2(i: u32, k: u32) -> vec3<f32> {
+    let j = 3u * (5u * i + k);
+    return vec3<f32>(sh_band2[j], sh_band2[j + 1u], sh_band2[j + 2u]);
+}
+
+fn band3(i: u32, k: u32) -> vec3<f32> {
+    let j = 3u * (7u * i + k);
+    return vec3<f32>(sh_band3[j], sh_band3[j + 1u], sh_band3[j + 2u]);
 }
 
 @compute @workgroup_size(WG_SIZE)
@@ -29,25 +44,24 @@ fn sh_to_color(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
         let x = d.x;
         let y = d.y;
         let z = d.z;
-        let base = i * 3u * ((deg + 1u) * (deg + 1u) - 1u);
-        rgb += SH_C1 * (-y * rest(base, 0u) + z * rest(base, 1u) - x * rest(base, 2u));
+        rgb += SH_C1 * (-y * band1(i, 0u) + z * band1(i, 1u) - x * band1(i, 2u));
         if deg > 1u {
             let xx = x * x;
             let yy = y * y;
             let zz = z * z;
-            rgb += SH_C2_0 * x * y * rest(base, 3u)
-                + SH_C2_1 * y * z * rest(base, 4u)
-                + SH_C2_2 * (2.0 * zz - xx - yy) * rest(base, 5u)
-                + SH_C2_3 * x * z * rest(base, 6u)
-                + SH_C2_4 * (xx - yy) * rest(base, 7u);
+            rgb += SH_C2_0 * x * y * band2(i, 0u)
+                + SH_C2_1 * y * z * band2(i, 1u)
+                + SH_C2_2 * (2.0 * zz - xx - yy) * band2(i, 2u)
+                + SH_C2_3 * x * z * band2(i, 3u)
+                + SH_C2_4 * (xx - yy) * band2(i, 4u);
             if deg > 2u {
-                rgb += SH_C3_0 * y * (3.0 * xx - yy) * rest(base, 8u)
-                    + SH_C3_1 * x * y * z * rest(base, 9u)
-                    + SH_C3_2 * y * (4.0 * zz - xx - yy) * rest(base, 10u)
-                    + SH_C3_3 * z * (2.0 * zz - 3.0 * xx - 3.0 * yy) * rest(base, 11u)
-                    + SH_C3_4 * x * (4.0 * zz - xx - yy) * rest(base, 12u)
-                    + SH_C3_5 * z * (xx - yy) * rest(base, 13u)
-                    + SH_C3_6 * x * (xx - 3.0 * yy) * rest(base, 14u);
+                rgb += SH_C3_0 * y * (3.0 * xx - yy) * band3(i, 0u)
+                    + SH_C3_1 * x * y * z * band3(i, 1u)
+                    + SH_C3_2 * y * (4.0 * zz - xx - yy) * band3(i, 2u)
+                    + SH_C3_3 * z * (2.0 * zz - 3.0 * xx - 3.0 * yy) * band3(i, 3u)
+                    + SH_C3_4 * x * (4.0 * zz - xx - yy) * band3(i, 4u)
+                    + SH_C3_5 * z * (xx - yy) * band3(i, 5u)
+                    + SH_C3_6 * x * (xx - 3.0 * yy) * band3(i, 6u);
             }
         }
     }

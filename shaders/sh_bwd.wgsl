@@ -7,11 +7,58 @@
 @group(0) @binding(0) var<uniform> camera: Camera;
 @group(0) @binding(1) var<storage, read> means: array<f32>;    // [n][3]
 @group(0) @binding(2) var<storage, read> sh_dc: array<f32>;    // [n][3]
-@group(0) @binding(3) var<storage, read> sh_rest: array<f32>;  // [n][K-1][3]
-@group(0) @binding(4) var<storage, read> v_projected: array<f32>; // [n][10], colour at 6..8
-@group(0) @binding(5) var<storage, read_write> v_sh_dc: array<f32>;   // [n][3]
-@group(0) @binding(6) var<storage, read_write> v_sh_rest: array<f32>; // [n][K-1][3]
-@group(0) @binding(7) var<storage, read_write> v_means: array<f32>;   // [n][3], added to
+// The SH rest coefficients and their gradients by band, as sh.wgsl: band l is [n][2l + 1][3].
+@group(0) @binding(3) var<storage, read> sh_band1: array<f32>;  // [n][3][3]
+@group(0) @binding(4) var<storage, read> sh_band2: array<f32>;  // [n][5][3]
+@group(0) @binding(5) var<storage, read> sh_band3: array<f32>;  // [n][7][3]
+@group(0) @binding(6) var<storage, read> v_projected: array<f32>; // [n][10], colour at 6..8
+@group(0) @binding(7) var<storage, read_write> v_sh_dc: array<f32>;    // [n][3]
+@group(0) @binding(8) var<storage, read_write> v_sh_band1: array<f32>; // [n][3][3]
+@group(0) @binding(9) var<storage, read_write> v_sh_band2: array<f32>; // [n][5][3]
+@group(0) @binding(10) var<storage, read_write> v_sh_band3: array<f32>; // [n][7][3]
+@group(0) @binding(11) var<storage, read_write> v_means: array<f32>;   // [n][3], added to
+
+// Coefficient k of Gaussian i's band 1, 2 or 3, and the stores of their gradients. One
+// function per band rather than one branching on k: llvmpipe runs every side of a branch.
+fn band1(i: u32, k: u32) -> vec3<f32> {
+    let j = 3u * (3u * i + k);
+    return vec3<f32>(sh_band1[j], sh_band1[j + 1u], sh_band1[j + 2u]);
+}
+
+fn band2(i: u32, k: u32) -> vec3<f32> {
+    let j = 3u * (5u * i + k);
+    return vec3<f32>(sh_band2[j], sh_band2[j + 1u], sh_band2[j + 2u]);
+}
+
+fn band3(i: u32, k: u32) -> vec3<f32> {
+    let j = 3u * (7u * i + k);
+    return vec3<f32>(sh_band3[j], sh_band3[j + 1u], sh_band3[j + 2u]);
+}
+
+fn store_v_band1(i: u32, k: u32, v: vec3<f32>) {
+    let j = 3u * (3u * i + k);
+    v_sh_band1[j] = v.x;
+    v_sh_band1[j + 1u] = v.y;
+    v_sh_band1[j + 2u] = v.z;
+}
+
+fn store_v_band2(i: u32, k: u32, v: vec3<f32>) {
+    let j = 3u * (5u * i + k);
+    v_sh_band2[j] = v.x;
+    v_sh_band2[j + 1u] = v.y;
+    v_sh_band2[j + 2u] = v.z;
+}
+
+fn store_v_band3(i: u32, k: u32, v: vec3<f32>) {
+    let j = 3u * (7u * i + k);
+    v_sh_band3[j] = v.x;
+    v_sh_band3[j + 1u] = v.y;
+    v_sh_band3[j + 2u] = v.z;
+}
+
+// Where each band starts among the rest coefficients (0..15).
+const BAND2_FIRST: u32 = 3u;
+const BAND3_FIRST: u32 = 8u;
 
 const V_STRIDE: u32 = 10u;
 const MAX_REST: u32 = 15u;
@@ -24,8 +71,6 @@ fn sh_bwd(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: v
         return;
     }
     let deg = camera.sh_degree;
-    let k_rest = (deg + 1u) * (deg + 1u) - 1u;
-    let base = i * 3u * k_rest;
     let mean = vec3<f32>(means[3u * i], means[3u * i + 1u], means[3u * i + 2u]);
     let offset = mean - camera.centre;
     let dist = length(offset);
@@ -72,9 +117,20 @@ fn sh_bwd(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: v
     // Colour before the clamp at 0 (sh.wgsl): the clamp passes no gradient.
     let dc = vec3<f32>(sh_dc[3u * i], sh_dc[3u * i + 1u], sh_dc[3u * i + 2u]);
     var raw = SH_C0 * dc + vec3<f32>(0.5);
-    for (var k = 0u; k < k_rest; k++) {
-        let j = base + 3u * k;
-        raw += basis[k] * vec3<f32>(sh_rest[j], sh_rest[j + 1u], sh_rest[j + 2u]);
+    if deg > 0u {
+        for (var k = 0u; k < 3u; k++) {
+            raw += basis[k] * band1(i, k);
+        }
+    }
+    if deg > 1u {
+        for (var k = 0u; k < 5u; k++) {
+            raw += basis[BAND2_FIRST + k] * band2(i, k);
+        }
+    }
+    if deg > 2u {
+        for (var k = 0u; k < 7u; k++) {
+            raw += basis[BAND3_FIRST + k] * band3(i, k);
+        }
     }
     let vp = i * V_STRIDE;
     let v_color = select(vec3<f32>(0.0), vec3<f32>(v_projected[vp + 6u], v_projected[vp + 7u], v_projected[vp + 8u]),
@@ -84,13 +140,23 @@ fn sh_bwd(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: v
     v_sh_dc[3u * i + 1u] = SH_C0 * v_color.y;
     v_sh_dc[3u * i + 2u] = SH_C0 * v_color.z;
     var v_dir = vec3<f32>(0.0);
-    for (var k = 0u; k < k_rest; k++) {
-        let j = base + 3u * k;
-        let coeff = vec3<f32>(sh_rest[j], sh_rest[j + 1u], sh_rest[j + 2u]);
-        v_sh_rest[j] = basis[k] * v_color.x;
-        v_sh_rest[j + 1u] = basis[k] * v_color.y;
-        v_sh_rest[j + 2u] = basis[k] * v_color.z;
-        v_dir += dot(coeff, v_color) * grad[k];
+    if deg > 0u {
+        for (var k = 0u; k < 3u; k++) {
+            store_v_band1(i, k, basis[k] * v_color);
+            v_dir += dot(band1(i, k), v_color) * grad[k];
+        }
+    }
+    if deg > 1u {
+        for (var k = 0u; k < 5u; k++) {
+            store_v_band2(i, k, basis[BAND2_FIRST + k] * v_color);
+            v_dir += dot(band2(i, k), v_color) * grad[BAND2_FIRST + k];
+        }
+    }
+    if deg > 2u {
+        for (var k = 0u; k < 7u; k++) {
+            store_v_band3(i, k, basis[BAND3_FIRST + k] * v_color);
+            v_dir += dot(band3(i, k), v_color) * grad[BAND3_FIRST + k];
+        }
     }
     if deg > 0u {
         // d = offset / |offset|: project out the radial part.

@@ -9,7 +9,7 @@
 //! [`Renderer`] encoded.
 
 use crate::constants::WG_SIZE;
-use crate::gaussians::{sh_rest_coeffs, Gaussians};
+use crate::gaussians::{sh_band_floats, Gaussians, SH_REST_BANDS};
 use crate::gpu::kernels::{shader, Binding, Kernel, KernelSpec, ShaderFeatures};
 use crate::gpu::Rasterizer;
 use crate::gpu::uniforms::CameraUniform;
@@ -48,7 +48,7 @@ pub const SH_BWD: KernelSpec = KernelSpec {
     file: "sh_bwd.wgsl",
     source: shader!("sh_bwd.wgsl"),
     entry: "sh_bwd",
-    bindings: &[CAMERA, R, R, R, R, W, W, W],
+    bindings: &[CAMERA, R, R, R, R, R, R, W, W, W, W, W],
 };
 /// The backward pass's kernels (registered in `gpu::kernels::REGISTRY`).
 pub const SPECS: &[&KernelSpec] = &[&RASTERIZE_BWD, &RASTERIZE_BWD_SUBGROUP, &PROJECT_BWD, &SH_BWD];
@@ -64,7 +64,8 @@ pub struct Gradients {
     pub quats: wgpu::Buffer,
     pub opacity_logits: wgpu::Buffer,
     pub sh_dc: wgpu::Buffer,
-    pub sh_rest: wgpu::Buffer,
+    /// By band, as [`GpuScene::sh_rest`].
+    pub sh_rest: [wgpu::Buffer; SH_REST_BANDS],
     /// `[workgroups][12]` per-workgroup sums of d/d w2c.
     pub pose_partials: wgpu::Buffer,
     workgroups: u32,
@@ -82,7 +83,7 @@ impl Gradients {
     pub fn new(device: &wgpu::Device, n: u32, sh_degree: u32) -> Self {
         let n64 = n as u64;
         let workgroups = n.div_ceil(WG_SIZE).max(1);
-        let rest = sh_rest_coeffs(sh_degree) as u64 * 3;
+        let band_floats = sh_band_floats(sh_degree);
         Gradients {
             n,
             sh_degree,
@@ -92,7 +93,7 @@ impl Gradients {
             quats: buffers::storage(device, "v_quats", n64 * 16),
             opacity_logits: buffers::storage(device, "v_opacity_logits", n64 * 4),
             sh_dc: buffers::storage(device, "v_sh_dc", n64 * 12),
-            sh_rest: buffers::storage(device, "v_sh_rest", n64 * rest * 4),
+            sh_rest: std::array::from_fn(|l| buffers::storage(device, &format!("v_sh_band{}", l + 1), n64 * band_floats[l] as u64 * 4)),
             pose_partials: buffers::storage(device, "v_pose_partials", workgroups as u64 * POSE_PARTIAL_STRIDE as u64 * 4),
             workgroups,
         }
@@ -109,7 +110,8 @@ impl Gradients {
         }
         let params = crate::render::read_params(
             ctx,
-            [&self.means, &self.log_scales, &self.quats, &self.opacity_logits, &self.sh_dc, &self.sh_rest],
+            [&self.means, &self.log_scales, &self.quats, &self.opacity_logits, &self.sh_dc],
+            self.sh_rest.each_ref(),
             self.n as usize,
             self.sh_degree,
         );
@@ -188,7 +190,20 @@ impl Backward {
         );
         let sh = self.sh_bwd.bind(
             d,
-            &[&frame.camera, &scene.means, &scene.sh_dc, &scene.sh_rest, &grads.v_projected, &grads.sh_dc, &grads.sh_rest, &grads.means],
+            &[
+                &frame.camera,
+                &scene.means,
+                &scene.sh_dc,
+                &scene.sh_rest[0],
+                &scene.sh_rest[1],
+                &scene.sh_rest[2],
+                &grads.v_projected,
+                &grads.sh_dc,
+                &grads.sh_rest[0],
+                &grads.sh_rest[1],
+                &grads.sh_rest[2],
+                &grads.means,
+            ],
         );
         encoder.clear_buffer(&grads.v_projected, 0, None);
         let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("backward"), timestamp_writes: None });

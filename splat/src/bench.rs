@@ -254,7 +254,7 @@ pub fn train_step_on(renderer: &mut Renderer, g: &crate::gaussians::Gaussians, c
         t[3] = timed(&mut |enc| {
             let mut pass = enc.begin_compute_pass(&Default::default());
             reg.encode(&mk, &mut pass);
-            let gb = ParamBuffers { means: &grads.means, log_scales: &grads.log_scales, quats: &grads.quats, opacity_logits: &grads.opacity_logits, sh_dc: &grads.sh_dc, sh_rest: &grads.sh_rest };
+            let gb = ParamBuffers { means: &grads.means, log_scales: &grads.log_scales, quats: &grads.quats, opacity_logits: &grads.opacity_logits, sh_dc: &grads.sh_dc, sh_rest: grads.sh_rest.each_ref() };
             adam.step(&renderer.ctx, &mut pass, &ParamBuffers::of_scene(&scene), &gb, it as u32);
             noise.encode(&q, &mk, &mut pass, it as u32, 0, 1e-6);
         });

@@ -19,6 +19,53 @@ pub const fn sh_rest_coeffs(degree: u32) -> usize {
     sh_coeffs(degree) - 1
 }
 
+/// SH bands beyond DC (degrees 1..=3). On the GPU each band is its own buffer: the SH rest
+/// coefficients of 745k degree-3 Gaussians (180 B each) would exceed a 128 MiB storage binding
+/// (lavapipe's limit and wgpu's default), while the largest band (84 B) fits 1.6M, above
+/// gsplat's MCMC cap of 1M.
+pub const SH_REST_BANDS: usize = MAX_SH_DEGREE as usize;
+
+/// Floats per Gaussian of each SH rest band on the GPU, `3 (2l + 1)` for band `l <= degree`,
+/// 0 above it. Their concatenation is one Gaussian's [`Gaussians::sh_rest`] row.
+pub const fn sh_band_floats(degree: u32) -> [usize; SH_REST_BANDS] {
+    let mut out = [0; SH_REST_BANDS];
+    let mut l = 1;
+    while l <= SH_REST_BANDS && l <= degree as usize {
+        out[l - 1] = 3 * (2 * l + 1);
+        l += 1;
+    }
+    out
+}
+
+/// Splits `[n][sum(widths)]` rows into one `[n][width]` array per part (a row's parts are
+/// consecutive in it).
+pub fn split_rows(rows: &[f32], n: usize, widths: &[usize]) -> Vec<Vec<f32>> {
+    let stride: usize = widths.iter().sum();
+    assert_eq!(rows.len(), n * stride, "rows are [{n}][{stride}]");
+    let mut start = 0;
+    widths
+        .iter()
+        .map(|&w| {
+            let part = if w == 0 { Vec::new() } else { rows.chunks_exact(stride).flat_map(|r| &r[start..start + w]).copied().collect() };
+            start += w;
+            part
+        })
+        .collect()
+}
+
+/// Inverse of [`split_rows`]: parts `[n][width]` joined into `[n][sum(widths)]` rows.
+pub fn join_rows(parts: &[Vec<f32>], n: usize, widths: &[usize]) -> Vec<f32> {
+    assert_eq!(parts.len(), widths.len(), "one part per width");
+    let stride: usize = widths.iter().sum();
+    let mut rows = Vec::with_capacity(n * stride);
+    for i in 0..n {
+        for (part, &w) in parts.iter().zip(widths) {
+            rows.extend_from_slice(&part[i * w..(i + 1) * w]);
+        }
+    }
+    rows
+}
+
 #[derive(Debug, Error, PartialEq)]
 pub enum GaussiansError {
     #[error("SH degree {0} is not supported (0..={MAX_SH_DEGREE})")]
@@ -147,4 +194,33 @@ pub const SH_C0: f64 = 0.282_094_791_773_878_14;
 /// SH DC coefficient that yields colour `c` (colour = C0 * dc + 0.5).
 pub fn rgb_to_sh_dc(c: f32) -> f32 {
     (c - 0.5) / SH_C0 as f32
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sh_bands_partition_the_rest_coefficients() {
+        for degree in 0..=MAX_SH_DEGREE {
+            assert_eq!(sh_band_floats(degree).iter().sum::<usize>(), 3 * sh_rest_coeffs(degree), "degree {degree}");
+        }
+        assert_eq!(sh_band_floats(3), [9, 15, 21]);
+        assert_eq!(sh_band_floats(1), [9, 0, 0]);
+    }
+
+    #[test]
+    fn split_rows_takes_each_rows_consecutive_parts() {
+        // Degree 3, two Gaussians: value = 100 i + float index within the row.
+        let n = 2;
+        let widths = sh_band_floats(3);
+        let rows: Vec<f32> = (0..n).flat_map(|i| (0..45).map(move |j| (100 * i + j) as f32)).collect();
+        let parts = split_rows(&rows, n, &widths);
+        // Band 2 of Gaussian 1 is coefficients 3..8 of its row: floats 9..24.
+        assert_eq!(parts[1][15..30], (109..124).map(|v| v as f32).collect::<Vec<_>>()[..]);
+        assert_eq!(parts[2][..21], (24..45).map(|v| v as f32).collect::<Vec<_>>()[..]);
+        assert_eq!(join_rows(&parts, n, &widths), rows);
+        let empty = split_rows(&[], 0, &sh_band_floats(0));
+        assert!(empty.iter().all(Vec::is_empty));
+    }
 }

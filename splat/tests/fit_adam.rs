@@ -7,6 +7,7 @@ use rand::{Rng, SeedableRng};
 use splat::fit::adam::{
     adam_reference, adam_reset_reference, means_lr, AdamConfig, GaussianAdam, LearningRates, ParamBuffers, ParamGroup,
 };
+use splat::gaussians::{join_rows, split_rows};
 use splat::gpu::{buffers, GpuContext};
 
 /// One context per test binary.
@@ -17,35 +18,56 @@ fn ctx() -> std::sync::MutexGuard<'static, GpuContext> {
         .unwrap_or_else(|e| e.into_inner())
 }
 
-/// Host copies and GPU buffers of the six groups (parameters or gradients).
+/// Host copies of the six groups (parameters or gradients) in their row layout, and their GPU
+/// buffers (the SH rest split by band, as `GpuScene` holds it).
 struct Arrays {
+    n: usize,
+    sh_degree: u32,
     host: Vec<Vec<f32>>,
-    bufs: Vec<wgpu::Buffer>,
+    bufs: Vec<Vec<wgpu::Buffer>>,
 }
 
 impl Arrays {
     fn new(ctx: &GpuContext, n: usize, sh_degree: u32, rng: &mut impl Rng, label: &str) -> Self {
         let host: Vec<Vec<f32>> = ParamGroup::ALL.iter().map(|g| random_values(rng, n * g.stride(sh_degree))).collect();
-        let bufs = host.iter().map(|h| buffers::storage_init(&ctx.device, label, h)).collect();
-        Arrays { host, bufs }
+        let bufs = ParamGroup::ALL
+            .iter()
+            .zip(&host)
+            .map(|(g, h)| split_rows(h, n, &g.part_strides(sh_degree)).iter().map(|p| buffers::storage_init(&ctx.device, label, p)).collect())
+            .collect();
+        Arrays { n, sh_degree, host, bufs }
     }
 
     fn buffers(&self) -> ParamBuffers<'_> {
         let b = &self.bufs;
-        ParamBuffers { means: &b[0], log_scales: &b[1], quats: &b[2], opacity_logits: &b[3], sh_dc: &b[4], sh_rest: &b[5] }
+        let rest = &b[5];
+        ParamBuffers {
+            means: &b[0][0],
+            log_scales: &b[1][0],
+            quats: &b[2][0],
+            opacity_logits: &b[3][0],
+            sh_dc: &b[4][0],
+            sh_rest: [&rest[0], &rest[1], &rest[2]],
+        }
     }
 
     fn refill(&mut self, ctx: &GpuContext, rng: &mut impl Rng) {
-        for (h, b) in self.host.iter_mut().zip(&self.bufs) {
+        for ((h, bufs), group) in self.host.iter_mut().zip(&self.bufs).zip(ParamGroup::ALL) {
             *h = random_values(rng, h.len());
-            if !h.is_empty() {
-                ctx.queue.write_buffer(b, 0, bytemuck::cast_slice(h));
+            let parts = split_rows(h, self.n, &group.part_strides(self.sh_degree));
+            for (b, p) in bufs.iter().zip(parts) {
+                if !p.is_empty() {
+                    ctx.queue.write_buffer(b, 0, bytemuck::cast_slice(&p));
+                }
             }
         }
     }
 
+    /// Group `group`'s buffers read back and joined into its row layout.
     fn read(&self, ctx: &GpuContext, group: usize) -> Vec<f32> {
-        buffers::read_buffer(ctx, &self.bufs[group], self.host[group].len())
+        let widths = ParamGroup::ALL[group].part_strides(self.sh_degree);
+        let parts: Vec<Vec<f32>> = self.bufs[group].iter().zip(&widths).map(|(b, w)| buffers::read_buffer(ctx, b, self.n * w)).collect();
+        join_rows(&parts, self.n, &widths)
     }
 }
 

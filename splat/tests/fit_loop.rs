@@ -9,7 +9,7 @@ use splat::camera::{look_at, Camera};
 use splat::fit::adam::AdamConfig;
 use splat::fit::loss::{psnr, LossConfig};
 use splat::fit::mcmc::McmcConfig;
-use splat::fit::run::{fit, scene_scale, FitConfig, FitEvent, TrainView};
+use splat::fit::run::{check_capacity, fit, scene_scale, FitConfig, FitEvent, TrainView};
 use splat::gaussians::rgb_to_sh_dc;
 use splat::gpu::GpuContext;
 use splat::random_scene::{random_scene, RandomSceneConfig};
@@ -108,4 +108,42 @@ fn fitting_recovers_a_known_scene_and_runs_refine_and_checkpoints() {
     let (first, last) = (outcome.curve.first().unwrap().1, outcome.curve.last().unwrap().1);
     assert!(last < 0.5 * first, "loss {first} -> {last}");
     assert!(outcome.gaussians.validate().is_ok());
+}
+
+#[test]
+fn a_cap_beyond_the_adapter_stops_the_fit_before_its_first_step() {
+    let mut renderer = Renderer::new(GpuContext::new(None).expect("a wgpu adapter (lavapipe)"));
+    let limit = renderer.ctx.device.limits().max_storage_buffer_binding_size;
+    // The largest per-Gaussian bindings: SH band 3 (7 coefficients x rgb x f32) at degree 3,
+    // the projected-space gradients (10 x f32) at degree 0.
+    for (degree, bytes, name) in [(3u32, 7 * 3 * 4u64, "SH band-3"), (0, 10 * 4, "projected-space gradients")] {
+        let fits = (limit / bytes) as usize;
+        check_capacity(&renderer.ctx, fits, degree).unwrap_or_else(|e| panic!("degree {degree}, {fits}: {e}"));
+        let err = check_capacity(&renderer.ctx, fits + 1, degree).unwrap_err().to_string();
+        assert!(err.contains(name), "degree {degree}: {err}");
+    }
+    // fit() checks its cap before it steps.
+    let cam = camera_at(0.0);
+    let g = random_scene(&RandomSceneConfig { num_gaussians: 10, sh_degree: 3, ..Default::default() }, &cam);
+    let views = vec![view(&g, cam, "v".into())];
+    let cap_max = (limit / (7 * 3 * 4)) as usize + 1;
+    let cfg = FitConfig {
+        iters: 10,
+        mcmc: McmcConfig { cap_max, ..Default::default() },
+        loss: LossConfig::default(),
+        adam: AdamConfig::default(),
+        background: [0.0; 3],
+        log_every: 1,
+        checkpoint_every: 0,
+        seed: 0,
+    };
+    let mut events = 0;
+    let err = fit(&mut renderer, g, &views, &cfg, None, |_| {
+        events += 1;
+        Ok(())
+    })
+    .err()
+    .expect("a cap beyond the adapter fails");
+    assert!(err.to_string().contains("SH band-3") && err.to_string().contains("cap"), "{err}");
+    assert_eq!(events, 0, "no step ran");
 }

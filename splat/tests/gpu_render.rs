@@ -74,6 +74,32 @@ fn random_scenes_match_the_cpu_reference() {
     }
 }
 
+/// 800k degree-3 Gaussians: their SH rest coefficients (180 B each) would not fit one 128 MiB
+/// storage binding (lavapipe's limit); split by band they do. The visible ones come last, so
+/// the highest offsets into every band are the ones read.
+#[test]
+fn a_scene_whose_sh_exceeds_one_binding_matches_the_cpu_reference() {
+    const OLD_BINDING_LIMIT: usize = 128 << 20; // lavapipe's max_storage_buffer_binding_size
+    let (n, visible, deg) = (800_000usize, 2_000usize, 3u32);
+    assert!(n * 180 > OLD_BINDING_LIMIT, "the premise: one SH rest buffer would not fit");
+    let cam = default_camera(64, 48);
+    let behind = RandomSceneConfig { num_gaussians: n - visible, sh_degree: deg, behind_share: 1.0, seed: 11, ..Default::default() };
+    let front = RandomSceneConfig { num_gaussians: visible, sh_degree: deg, behind_share: 0.0, seed: 12, ..Default::default() };
+    let mut g = random_scene(&behind, &cam);
+    let tail = random_scene(&front, &cam);
+    for i in 0..visible {
+        g.push_from(&tail, i);
+    }
+    let bg = [0.1, 0.2, 0.3];
+    let gpu = render_gpu(&g, &cam, bg);
+    let cpu = reference::render(&g, &cam, bg);
+    assert_close(&gpu, &cpu, &format!("{n} Gaussians, SH {deg}"));
+    assert!(gpu.alpha.iter().any(|&a| a > 0.5), "the visible tail should cover the image");
+    // The optimizer's state for this scene fits too (its band-3 moments are the largest).
+    let r = renderer();
+    splat::fit::adam::GaussianAdam::new(&r.ctx, n as u32, deg, Default::default()).expect("Adam moments by band");
+}
+
 /// The other tests render with the rasterizer the device chose (the per-subgroup walk on
 /// lavapipe); here both pairs render the same scenes on one device.
 #[test]

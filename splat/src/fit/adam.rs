@@ -17,7 +17,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use crate::constants::WG_SIZE;
-use crate::gaussians::sh_rest_coeffs;
+use crate::gaussians::{join_rows, sh_band_floats, sh_rest_coeffs, split_rows, SH_REST_BANDS};
 use crate::gpu::kernels::{shader, Binding, Kernel, KernelSpec};
 use crate::gpu::{buffers, grid, GpuContext, GpuError};
 use crate::render::GpuScene;
@@ -201,13 +201,23 @@ impl ParamGroup {
         }
     }
 
-    /// Floats per Gaussian.
+    /// Floats per Gaussian, over all of the group's parts.
     pub fn stride(self, sh_degree: u32) -> usize {
         match self {
             ParamGroup::Means | ParamGroup::LogScales | ParamGroup::ShDc => 3,
             ParamGroup::Quats => 4,
             ParamGroup::OpacityLogits => 1,
             ParamGroup::ShRest => 3 * sh_rest_coeffs(sh_degree),
+        }
+    }
+
+    /// Floats per Gaussian of each GPU buffer of the group: one buffer, or the SH rest's
+    /// bands ([`sh_band_floats`]). A Gaussian's row in [`ParamGroup::stride`] is their
+    /// concatenation.
+    pub fn part_strides(self, sh_degree: u32) -> Vec<usize> {
+        match self {
+            ParamGroup::ShRest => sh_band_floats(sh_degree).to_vec(),
+            _ => vec![self.stride(sh_degree)],
         }
     }
 }
@@ -220,7 +230,8 @@ pub struct ParamBuffers<'a> {
     pub quats: &'a wgpu::Buffer,
     pub opacity_logits: &'a wgpu::Buffer,
     pub sh_dc: &'a wgpu::Buffer,
-    pub sh_rest: &'a wgpu::Buffer,
+    /// By band, as [`GpuScene::sh_rest`].
+    pub sh_rest: [&'a wgpu::Buffer; SH_REST_BANDS],
 }
 
 impl<'a> ParamBuffers<'a> {
@@ -232,25 +243,28 @@ impl<'a> ParamBuffers<'a> {
             quats: &scene.quats,
             opacity_logits: &scene.opacity_logits,
             sh_dc: &scene.sh_dc,
-            sh_rest: &scene.sh_rest,
+            sh_rest: scene.sh_rest.each_ref(),
         }
     }
 
-    pub fn get(&self, group: ParamGroup) -> &'a wgpu::Buffer {
+    /// The buffers of `group`, one per [`ParamGroup::part_strides`] entry.
+    pub fn parts(&self, group: ParamGroup) -> &[&'a wgpu::Buffer] {
         match group {
-            ParamGroup::Means => self.means,
-            ParamGroup::LogScales => self.log_scales,
-            ParamGroup::Quats => self.quats,
-            ParamGroup::OpacityLogits => self.opacity_logits,
-            ParamGroup::ShDc => self.sh_dc,
-            ParamGroup::ShRest => self.sh_rest,
+            ParamGroup::Means => std::slice::from_ref(&self.means),
+            ParamGroup::LogScales => std::slice::from_ref(&self.log_scales),
+            ParamGroup::Quats => std::slice::from_ref(&self.quats),
+            ParamGroup::OpacityLogits => std::slice::from_ref(&self.opacity_logits),
+            ParamGroup::ShDc => std::slice::from_ref(&self.sh_dc),
+            ParamGroup::ShRest => &self.sh_rest,
         }
     }
 }
 
-/// The moments of one group.
+/// The moments of one part of a group (one GPU buffer of it).
 struct GroupState {
     group: ParamGroup,
+    /// Index into [`ParamGroup::part_strides`].
+    part: usize,
     stride: usize,
     /// `[n][stride]` first moment.
     exp_avg: wgpu::Buffer,
@@ -263,13 +277,17 @@ struct GroupState {
 }
 
 impl GroupState {
-    fn new(ctx: &GpuContext, group: ParamGroup, sh_degree: u32, n: u32) -> Result<Self, GpuError> {
-        let stride = group.stride(sh_degree);
+    fn new(ctx: &GpuContext, group: ParamGroup, part: usize, stride: usize, n: u32) -> Result<Self, GpuError> {
         let bytes = n as u64 * stride as u64 * 4;
-        ctx.check_binding(&format!("the Adam moments of {}", group.name()), bytes)?;
+        let what = match group {
+            ParamGroup::ShRest => format!("the Adam moments of the SH band-{} coefficients", part + 1),
+            _ => format!("the Adam moments of {}", group.name()),
+        };
+        ctx.check_binding(&what, bytes)?;
         let d = &ctx.device;
         Ok(GroupState {
             group,
+            part,
             stride,
             exp_avg: buffers::storage(d, "adam_exp_avg", bytes),
             exp_avg_sq: buffers::storage(d, "adam_exp_avg_sq", bytes),
@@ -279,7 +297,8 @@ impl GroupState {
     }
 }
 
-/// Adam state of a Gaussian scene: the moments of its six parameter groups and the pipelines.
+/// Adam state of a Gaussian scene: the moments of its six parameter groups (of each of their
+/// GPU buffers) and the pipelines.
 pub struct GaussianAdam {
     adam: Kernel,
     reset: Kernel,
@@ -292,7 +311,7 @@ pub struct GaussianAdam {
 impl GaussianAdam {
     /// Zero moments for `num_gaussians` Gaussians of SH degree `sh_degree`.
     pub fn new(ctx: &GpuContext, num_gaussians: u32, sh_degree: u32, cfg: AdamConfig) -> Result<Self, GpuError> {
-        let groups = ParamGroup::ALL.iter().map(|&g| GroupState::new(ctx, g, sh_degree, num_gaussians)).collect::<Result<_, _>>()?;
+        let groups = Self::states(ctx, sh_degree, num_gaussians)?;
         Ok(GaussianAdam {
             adam: Kernel::standalone(&ctx.device, &ADAM),
             reset: Kernel::standalone(&ctx.device, &ADAM_RESET),
@@ -311,14 +330,19 @@ impl GaussianAdam {
         self.sh_degree
     }
 
-    fn state(&self, group: ParamGroup) -> &GroupState {
-        self.groups.iter().find(|s| s.group == group).expect("every group has a state")
+    /// Zero moments of every part of every group, in [`ParamGroup::ALL`] order.
+    fn states(ctx: &GpuContext, sh_degree: u32, n: u32) -> Result<Vec<GroupState>, GpuError> {
+        let mut states = Vec::new();
+        for group in ParamGroup::ALL {
+            for (part, stride) in group.part_strides(sh_degree).into_iter().enumerate() {
+                states.push(GroupState::new(ctx, group, part, stride, n)?);
+            }
+        }
+        Ok(states)
     }
 
-    /// The first and second moment buffers of `group`, `[n][stride]` each.
-    pub fn moment_buffers(&self, group: ParamGroup) -> (&wgpu::Buffer, &wgpu::Buffer) {
-        let s = self.state(group);
-        (&s.exp_avg, &s.exp_avg_sq)
+    fn parts_of(&self, group: ParamGroup) -> impl Iterator<Item = &GroupState> {
+        self.groups.iter().filter(move |s| s.group == group)
     }
 
     /// Records one Adam step of every group into `pass`: `params` updated in place from
@@ -338,7 +362,7 @@ impl GaussianAdam {
             if len == 0 {
                 continue;
             }
-            let (p, g) = (params.get(s.group), grads.get(s.group));
+            let (p, g) = (params.parts(s.group)[s.part], grads.parts(s.group)[s.part]);
             assert!(p.size() >= len * 4 && g.size() >= len * 4, "{} buffers hold fewer than {len} floats", s.group.name());
             let uniform = AdamParams {
                 n: len as u32,
@@ -404,36 +428,43 @@ impl GaussianAdam {
             return Ok(());
         }
         let keep = self.num_gaussians.min(n) as u64;
-        let mut groups = Vec::with_capacity(self.groups.len());
-        for old in &self.groups {
-            let new = GroupState::new(ctx, old.group, self.sh_degree, n)?;
+        let groups = Self::states(ctx, self.sh_degree, n)?;
+        for (old, new) in self.groups.iter().zip(&groups) {
             let bytes = keep * old.stride as u64 * 4;
             if bytes > 0 {
                 encoder.copy_buffer_to_buffer(&old.exp_avg, 0, &new.exp_avg, 0, bytes);
                 encoder.copy_buffer_to_buffer(&old.exp_avg_sq, 0, &new.exp_avg_sq, 0, bytes);
             }
-            groups.push(new);
         }
         self.groups = groups;
         self.num_gaussians = n;
         Ok(())
     }
 
-    /// Reads the moments of `group` back, `[n][stride]` each (tests, checkpoints).
+    /// Reads the moments of `group` back, `[n][stride]` each in the group's row layout (the
+    /// parts joined; tests, checkpoints).
     pub fn read_moments(&self, ctx: &GpuContext, group: ParamGroup) -> (Vec<f32>, Vec<f32>) {
-        let s = self.state(group);
-        let len = self.num_gaussians as usize * s.stride;
-        (buffers::read_buffer(ctx, &s.exp_avg, len), buffers::read_buffer(ctx, &s.exp_avg_sq, len))
+        let n = self.num_gaussians as usize;
+        let widths = group.part_strides(self.sh_degree);
+        let (m, v): (Vec<_>, Vec<_>) = self
+            .parts_of(group)
+            .map(|s| (buffers::read_buffer(ctx, &s.exp_avg, n * s.stride), buffers::read_buffer(ctx, &s.exp_avg_sq, n * s.stride)))
+            .unzip();
+        (join_rows(&m, n, &widths), join_rows(&v, n, &widths))
     }
 
-    /// Overwrites the moments of `group` (resuming from a checkpoint).
+    /// Overwrites the moments of `group`, given in its row layout (resuming from a checkpoint).
     pub fn write_moments(&self, ctx: &GpuContext, group: ParamGroup, exp_avg: &[f32], exp_avg_sq: &[f32]) {
-        let s = self.state(group);
-        let len = self.num_gaussians as usize * s.stride;
+        let n = self.num_gaussians as usize;
+        let len = n * group.stride(self.sh_degree);
         assert!(exp_avg.len() == len && exp_avg_sq.len() == len, "{} moments are [{len}]", group.name());
-        if len > 0 {
-            ctx.queue.write_buffer(&s.exp_avg, 0, bytemuck::cast_slice(exp_avg));
-            ctx.queue.write_buffer(&s.exp_avg_sq, 0, bytemuck::cast_slice(exp_avg_sq));
+        let widths = group.part_strides(self.sh_degree);
+        let (m, v) = (split_rows(exp_avg, n, &widths), split_rows(exp_avg_sq, n, &widths));
+        for ((s, m), v) in self.parts_of(group).zip(&m).zip(&v) {
+            if !m.is_empty() {
+                ctx.queue.write_buffer(&s.exp_avg, 0, bytemuck::cast_slice(m));
+                ctx.queue.write_buffer(&s.exp_avg_sq, 0, bytemuck::cast_slice(v));
+            }
         }
     }
 }

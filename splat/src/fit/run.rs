@@ -18,12 +18,12 @@ use serde::{Deserialize, Serialize};
 use super::adam::{AdamConfig, GaussianAdam, ParamBuffers, ParamGroup};
 use super::loss::{LossConfig, LossPlan};
 use super::mcmc::{refine, McmcConfig, McmcKernels, NoiseBinding, RegGradBinding};
-use crate::backward::{Backward, Gradients};
+use crate::backward::{Backward, Gradients, V_PROJECTED_STRIDE};
 use crate::camera::Camera;
-use crate::gaussians::Gaussians;
-use crate::gpu::buffers;
+use crate::gaussians::{sh_band_floats, Gaussians};
+use crate::gpu::{buffers, GpuContext, GpuError};
 use crate::gpu::kernels::ShaderFeatures;
-use crate::render::{GpuScene, RenderOptions, Renderer};
+use crate::render::{GpuScene, RenderOptions, Renderer, PROJECTED_BYTES};
 
 /// Factor on the camera extent for the means' learning rate (gsplat simple_trainer:
 /// `scene_scale = parser.scene_scale * 1.1`).
@@ -124,7 +124,7 @@ impl Model {
             quats: &g.quats,
             opacity_logits: &g.opacity_logits,
             sh_dc: &g.sh_dc,
-            sh_rest: &g.sh_rest,
+            sh_rest: g.sh_rest.each_ref(),
         }
     }
 }
@@ -151,6 +151,31 @@ fn step_psnr(renderer: &Renderer, target_hw3: &[f32]) -> f64 {
     super::loss::psnr(&rgb, target_hw3)
 }
 
+/// Bytes per Gaussian of the per-Gaussian buffers a fit binds whole, by name: the largest
+/// parameter parts (their gradients and Adam moments are the same size) and the projection's
+/// buffers. The others are smaller.
+fn per_gaussian_bindings(sh_degree: u32) -> Vec<(String, u64)> {
+    let mut out = vec![
+        ("the projected Gaussians".to_string(), PROJECTED_BYTES),
+        ("the projected-space gradients".to_string(), V_PROJECTED_STRIDE as u64 * 4),
+        ("the quaternions".to_string(), 16),
+    ];
+    for (l, floats) in sh_band_floats(sh_degree).into_iter().enumerate() {
+        out.push((format!("the SH band-{} coefficients", l + 1), floats as u64 * 4));
+    }
+    out
+}
+
+/// Fails unless every per-Gaussian binding of a fit of `max_gaussians` fits the adapter, so
+/// that a fit whose MCMC cap is beyond the adapter stops before its first step, not when the
+/// growth reaches the limit hours later.
+pub fn check_capacity(ctx: &GpuContext, max_gaussians: usize, sh_degree: u32) -> Result<(), GpuError> {
+    for (what, bytes) in per_gaussian_bindings(sh_degree) {
+        ctx.check_binding(&format!("{what} of {max_gaussians} Gaussians (the fit's cap)"), max_gaussians as u64 * bytes)?;
+    }
+    Ok(())
+}
+
 /// Fits `init` (or the model of `resume`) to `views`.
 pub fn fit(
     renderer: &mut Renderer,
@@ -166,6 +191,8 @@ pub fn fit(
         ensure!((v.camera.width, v.camera.height) == (w, h), "{}: training views must share one size ({w}x{h})", v.name);
         ensure!(v.rgb.len() == (w * h * 3) as usize, "{}: rgb has {} values, expected {}", v.name, v.rgb.len(), w * h * 3);
     }
+    let start_count = resume.as_ref().map_or(init.len(), |c| c.gaussians.len());
+    check_capacity(&renderer.ctx, cfg.mcmc.cap_max.max(start_count), init.sh_degree)?;
     let started = Instant::now();
     let features = ShaderFeatures::of(&renderer.ctx);
     let backward = Backward::new(&renderer.ctx.device, features);

@@ -58,7 +58,7 @@ pub const SH_TO_COLOR: KernelSpec = KernelSpec {
     file: "sh.wgsl",
     source: shader!("sh.wgsl"),
     entry: "sh_to_color",
-    bindings: &[CAMERA, R, R, R, W],
+    bindings: &[CAMERA, R, R, R, R, R, W],
 };
 pub const TILE_COUNT: KernelSpec = KernelSpec {
     file: "tile_count.wgsl",

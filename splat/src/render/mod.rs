@@ -16,14 +16,14 @@ use std::time::{Duration, Instant};
 
 use crate::camera::Camera;
 use crate::constants::WG_SIZE;
-use crate::gaussians::Gaussians;
+use crate::gaussians::{join_rows, sh_band_floats, split_rows, Gaussians, SH_REST_BANDS};
 use crate::gpu::uniforms::{tile_count, CameraUniform, IsectParams};
 use crate::gpu::{buffers, grid, kernels::Kernels, GpuContext, GpuError, MAX_WORKGROUPS_PER_DIM};
 use crate::output::RenderOutput;
 use sort::{SortDispatch, SortPlan};
 
 /// Bytes of one `Projected` (shaders/common.wgsl).
-const PROJECTED_BYTES: u64 = 32;
+pub(crate) const PROJECTED_BYTES: u64 = 32;
 /// Bytes of one colour (vec4<f32>).
 const COLOR_BYTES: u64 = 16;
 /// Float planes of the output image: rgb (3), alpha, depth.
@@ -53,7 +53,8 @@ pub struct GpuScene {
     pub quats: wgpu::Buffer,
     pub opacity_logits: wgpu::Buffer,
     pub sh_dc: wgpu::Buffer,
-    pub sh_rest: wgpu::Buffer,
+    /// The SH rest coefficients by band ([`sh_band_floats`]): band `l` is `[n][2l + 1][3]`.
+    pub sh_rest: [wgpu::Buffer; SH_REST_BANDS],
     /// `[num_gaussians]`, the live key count of the depth sort.
     count: wgpu::Buffer,
 }
@@ -65,9 +66,13 @@ impl GpuScene {
         g.validate()?;
         let n = u32::try_from(g.len()).map_err(|_| anyhow::anyhow!("{} Gaussians exceed u32", g.len()))?;
         let nb = g.len() as u64;
-        ctx.check_binding("the SH rest coefficients", g.sh_rest.len() as u64 * 4)?;
+        let band_floats = sh_band_floats(g.sh_degree);
+        for (l, &floats) in band_floats.iter().enumerate() {
+            ctx.check_binding(&format!("the SH band-{} coefficients", l + 1), nb * floats as u64 * 4)?;
+        }
         ctx.check_binding("the projected Gaussians", nb * PROJECTED_BYTES)?;
         let d = &ctx.device;
+        let bands = split_rows(&g.sh_rest, g.len(), &band_floats);
         Ok(GpuScene {
             id: NEXT_SCENE_ID.fetch_add(1, Ordering::Relaxed),
             num_gaussians: n,
@@ -77,7 +82,7 @@ impl GpuScene {
             quats: buffers::storage_init(d, "quats", &g.quats),
             opacity_logits: buffers::storage_init(d, "opacity_logits", &g.opacity_logits),
             sh_dc: buffers::storage_init(d, "sh_dc", &g.sh_dc),
-            sh_rest: buffers::storage_init(d, "sh_rest", &g.sh_rest),
+            sh_rest: std::array::from_fn(|l| buffers::storage_init(d, &format!("sh_band{}", l + 1), &bands[l])),
             count: buffers::storage_init(d, "num_gaussians", &[n]),
         })
     }
@@ -88,17 +93,25 @@ impl GpuScene {
     pub fn download(&self, ctx: &GpuContext) -> Gaussians {
         read_params(
             ctx,
-            [&self.means, &self.log_scales, &self.quats, &self.opacity_logits, &self.sh_dc, &self.sh_rest],
+            [&self.means, &self.log_scales, &self.quats, &self.opacity_logits, &self.sh_dc],
+            self.sh_rest.each_ref(),
             self.num_gaussians as usize,
             self.sh_degree,
         )
     }
 }
 
-/// Reads six flat f32 buffers in the parameter layout (means, log-scales, quats, opacity
-/// logits, SH DC, SH rest) back into a [`Gaussians`]: the parameters or their gradients.
-pub(crate) fn read_params(ctx: &GpuContext, b: [&wgpu::Buffer; 6], n: usize, sh_degree: u32) -> Gaussians {
-    let rest = crate::gaussians::sh_rest_coeffs(sh_degree) * 3;
+/// Reads flat f32 buffers in the parameter layout (means, log-scales, quats, opacity logits,
+/// SH DC; the SH rest by band) back into a [`Gaussians`]: the parameters or their gradients.
+pub(crate) fn read_params(
+    ctx: &GpuContext,
+    b: [&wgpu::Buffer; 5],
+    sh_rest: [&wgpu::Buffer; SH_REST_BANDS],
+    n: usize,
+    sh_degree: u32,
+) -> Gaussians {
+    let widths = sh_band_floats(sh_degree);
+    let bands: Vec<Vec<f32>> = sh_rest.iter().zip(widths).map(|(b, w)| buffers::read_buffer(ctx, b, n * w)).collect();
     let v3 = |b: &wgpu::Buffer| -> Vec<[f32; 3]> { bytemuck::cast_slice(&buffers::read_buffer::<f32>(ctx, b, 3 * n)).to_vec() };
     let quats: Vec<f32> = buffers::read_buffer(ctx, b[2], 4 * n);
     Gaussians {
@@ -108,7 +121,7 @@ pub(crate) fn read_params(ctx: &GpuContext, b: [&wgpu::Buffer; 6], n: usize, sh_
         quats: bytemuck::cast_slice(&quats).to_vec(),
         opacity_logits: buffers::read_buffer(ctx, b[3], n),
         sh_dc: v3(b[4]),
-        sh_rest: buffers::read_buffer(ctx, b[5], n * rest),
+        sh_rest: join_rows(&bands, n, &widths),
     }
 }
 
@@ -267,7 +280,7 @@ impl FrameState {
                     &depth_pairs[0].1,
                 ],
             ),
-            sh: k.sh_to_color.bind(d, &[&camera, &scene.means, &scene.sh_dc, &scene.sh_rest, &colors]),
+            sh: k.sh_to_color.bind(d, &[&camera, &scene.means, &scene.sh_dc, &scene.sh_rest[0], &scene.sh_rest[1], &scene.sh_rest[2], &colors]),
             tile_count: k.tile_count.bind(d, &[&camera, &projected, depth_ids, &counts]),
             isect_args: k.isect_args.bind(d, &[&isect_params, &counts, &isect_info, &dispatch]),
             tile_keys: k.tile_keys.bind(
