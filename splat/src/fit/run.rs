@@ -262,6 +262,9 @@ pub fn fit(
         if cfg.mcmc.is_refine_step(step, cfg.iters) {
             gaussians = model.scene.download(&renderer.ctx);
             let report = refine(&mut gaussians, &cfg.mcmc, step);
+            // Free the old buffers first: near the cap, old and new together would need
+            // twice the parameters and gradients of the 2 GiB heap of some adapters.
+            drop(model);
             model = Model::new(renderer, &mcmc_kernels, &gaussians, &cfg.mcmc)?;
             let mut encoder = d.create_command_encoder(&Default::default());
             adam.resize(&renderer.ctx, &mut encoder, model.scene.num_gaussians)?;
