@@ -5,29 +5,10 @@
 @group(0) @binding(0) var<uniform> camera: Camera;
 @group(0) @binding(1) var<storage, read> means: array<f32>;   // [n][3]
 @group(0) @binding(2) var<storage, read> sh_dc: array<f32>;   // [n][3]
-// The SH rest coefficients by band (one buffer each, so that none exceeds a 128 MiB binding
-// at 1M Gaussians): band l is [n][2l + 1][3]; a band above the model's degree is unused.
-@group(0) @binding(3) var<storage, read> sh_band1: array<f32>; // [n][3][3]
-@group(0) @binding(4) var<storage, read> sh_band2: array<f32>; // [n][5][3]
-@group(0) @binding(5) var<storage, read> sh_band3: array<f32>; // [n][7][3]
+// The SH rest coefficients by band (bindings 3-5) and their readers:
+#include sh_bands.wgsl
 @group(0) @binding(6) var<storage, read_write> colors: array<vec4<f32>>; // [n], w unused
 
-
-// Coefficient k of Gaussian i's band 1, 2 or 3.
-fn band1(i: u32, k: u32) -> vec3<f32> {
-    let j = 3u * (3u * i + k);
-    return vec3<f32>(sh_band1[j], sh_band1[j + 1u], sh_band1[j + 2u]);
-}
-
-fn band2(i: u32, k: u32) -> vec3<f32> {
-    let j = 3u * (5u * i + k);
-    return vec3<f32>(sh_band2[j], sh_band2[j + 1u], sh_band2[j + 2u]);
-}
-
-fn band3(i: u32, k: u32) -> vec3<f32> {
-    let j = 3u * (7u * i + k);
-    return vec3<f32>(sh_band3[j], sh_band3[j + 1u], sh_band3[j + 2u]);
-}
 
 @compute @workgroup_size(WG_SIZE)
 fn sh_to_color(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,

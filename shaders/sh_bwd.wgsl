@@ -7,10 +7,8 @@
 @group(0) @binding(0) var<uniform> camera: Camera;
 @group(0) @binding(1) var<storage, read> means: array<f32>;    // [n][3]
 @group(0) @binding(2) var<storage, read> sh_dc: array<f32>;    // [n][3]
-// The SH rest coefficients and their gradients by band, as sh.wgsl: band l is [n][2l + 1][3].
-@group(0) @binding(3) var<storage, read> sh_band1: array<f32>;  // [n][3][3]
-@group(0) @binding(4) var<storage, read> sh_band2: array<f32>;  // [n][5][3]
-@group(0) @binding(5) var<storage, read> sh_band3: array<f32>;  // [n][7][3]
+// The SH rest coefficients by band (bindings 3-5), their readers and BAND*_FIRST:
+#include sh_bands.wgsl
 @group(0) @binding(6) var<storage, read> v_projected: array<f32>; // [n][10], colour at 6..8
 @group(0) @binding(7) var<storage, read_write> v_sh_dc: array<f32>;    // [n][3]
 @group(0) @binding(8) var<storage, read_write> v_sh_band1: array<f32>; // [n][3][3]
@@ -18,23 +16,7 @@
 @group(0) @binding(10) var<storage, read_write> v_sh_band3: array<f32>; // [n][7][3]
 @group(0) @binding(11) var<storage, read_write> v_means: array<f32>;   // [n][3], added to
 
-// Coefficient k of Gaussian i's band 1, 2 or 3, and the stores of their gradients. One
-// function per band rather than one branching on k: llvmpipe runs every side of a branch.
-fn band1(i: u32, k: u32) -> vec3<f32> {
-    let j = 3u * (3u * i + k);
-    return vec3<f32>(sh_band1[j], sh_band1[j + 1u], sh_band1[j + 2u]);
-}
-
-fn band2(i: u32, k: u32) -> vec3<f32> {
-    let j = 3u * (5u * i + k);
-    return vec3<f32>(sh_band2[j], sh_band2[j + 1u], sh_band2[j + 2u]);
-}
-
-fn band3(i: u32, k: u32) -> vec3<f32> {
-    let j = 3u * (7u * i + k);
-    return vec3<f32>(sh_band3[j], sh_band3[j + 1u], sh_band3[j + 2u]);
-}
-
+// The stores of the bands' gradients, as sh_bands.wgsl reads the bands.
 fn store_v_band1(i: u32, k: u32, v: vec3<f32>) {
     let j = 3u * (3u * i + k);
     v_sh_band1[j] = v.x;
@@ -55,10 +37,6 @@ fn store_v_band3(i: u32, k: u32, v: vec3<f32>) {
     v_sh_band3[j + 1u] = v.y;
     v_sh_band3[j + 2u] = v.z;
 }
-
-// Where each band starts among the rest coefficients (0..15).
-const BAND2_FIRST: u32 = 3u;
-const BAND3_FIRST: u32 = 8u;
 
 const V_STRIDE: u32 = 10u;
 const MAX_REST: u32 = 15u;

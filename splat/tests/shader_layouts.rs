@@ -15,7 +15,8 @@ fn every_shader_file_is_covered_by_a_spec() {
     let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../shaders");
     for entry in std::fs::read_dir(dir).unwrap() {
         let name = entry.unwrap().file_name().into_string().unwrap();
-        if name == "common.wgsl" || !name.ends_with(".wgsl") {
+        let include = splat::gpu::kernels::INCLUDES.iter().any(|(n, _)| *n == name);
+        if name == "common.wgsl" || include || !name.ends_with(".wgsl") {
             continue;
         }
         assert!(all_specs().iter().any(|s| s.file == name), "{name} has no KernelSpec in splat::gpu::kernels::REGISTRY");

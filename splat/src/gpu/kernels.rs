@@ -41,6 +41,10 @@ pub(crate) use shader;
 /// Declarations shared by every kernel.
 pub const COMMON: &str = shader!("common.wgsl");
 
+/// Snippets that kernel files pull in with an `#include NAME` line: bindings and helpers that
+/// some kernels share (not a kernel themselves).
+pub const INCLUDES: &[(&str, &str)] = &[("sh_bands.wgsl", shader!("sh_bands.wgsl"))];
+
 use Binding::{Storage as R, StorageRw as W, Uniform as U};
 
 const CAMERA: Binding = U(std::mem::size_of::<CameraUniform>());
@@ -254,7 +258,8 @@ pub fn compose(spec: &KernelSpec) -> String {
 }
 
 /// The full WGSL source of a kernel file: common declarations, then the file, with its
-/// `#if FLAG` / `#else` / `#endif` lines (not nested) resolved for `features`.
+/// `#include NAME` lines replaced by [`INCLUDES`] and its `#if FLAG` / `#else` / `#endif`
+/// lines (not nested) resolved for `features`.
 pub fn compose_with(spec: &KernelSpec, features: ShaderFeatures) -> String {
     let mut out = String::with_capacity(COMMON.len() + spec.source.len() + 1);
     out.push_str(COMMON);
@@ -262,6 +267,17 @@ pub fn compose_with(spec: &KernelSpec, features: ShaderFeatures) -> String {
     let mut keep = true;
     for line in spec.source.lines() {
         let t = line.trim();
+        if let Some(name) = t.strip_prefix("#include ") {
+            let (_, text) = INCLUDES
+                .iter()
+                .find(|(n, _)| *n == name.trim())
+                .unwrap_or_else(|| panic!("{}: unknown include `{name}`", spec.file));
+            if keep {
+                out.push_str(text);
+                out.push('\n');
+            }
+            continue;
+        }
         if let Some(flag) = t.strip_prefix("#if ") {
             keep = features
                 .flag(flag.trim())
