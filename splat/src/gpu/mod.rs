@@ -91,7 +91,7 @@ pub enum GpuError {
     Device { adapter: String, source: wgpu::RequestDeviceError },
     #[error("{var}={value}: {why}")]
     BadSetting { var: &'static str, value: String, why: String },
-    #[error("{what} needs {needed} bytes in one storage binding; adapter {adapter} allows {limit}")]
+    #[error("{what} would need {needed} bytes in one storage binding; adapter {adapter} allows {limit}")]
     BindingTooLarge { what: String, needed: u64, limit: u64, adapter: String },
 }
 
