@@ -20,10 +20,10 @@ use super::loss::{LossConfig, LossPlan};
 use super::mcmc::{refine, McmcConfig, McmcKernels, NoiseBinding, RegGradBinding};
 use crate::backward::{Backward, Gradients, V_PROJECTED_STRIDE};
 use crate::camera::Camera;
-use crate::gaussians::{sh_band_floats, Gaussians};
+use crate::gaussians::Gaussians;
 use crate::gpu::{buffers, GpuContext, GpuError};
 use crate::gpu::kernels::ShaderFeatures;
-use crate::render::{GpuScene, RenderOptions, Renderer, PROJECTED_BYTES};
+use crate::render::{GpuScene, RenderOptions, Renderer};
 
 /// Factor on the camera extent for the means' learning rate (gsplat simple_trainer:
 /// `scene_scale = parser.scene_scale * 1.1`).
@@ -151,18 +151,12 @@ fn step_psnr(renderer: &Renderer, target_hw3: &[f32]) -> f64 {
     super::loss::psnr(&rgb, target_hw3)
 }
 
-/// Bytes per Gaussian of the per-Gaussian buffers a fit binds whole, by name: the largest
-/// parameter parts (their gradients and Adam moments are the same size) and the projection's
-/// buffers. The others are smaller.
+/// Bytes per Gaussian of the largest per-Gaussian buffers a fit binds whole, by name: a
+/// render's (the parameters' gradients and Adam moments are the parameters' sizes) and the
+/// projected-space gradients.
 fn per_gaussian_bindings(sh_degree: u32) -> Vec<(String, u64)> {
-    let mut out = vec![
-        ("the projected Gaussians".to_string(), PROJECTED_BYTES),
-        ("the projected-space gradients".to_string(), V_PROJECTED_STRIDE as u64 * 4),
-        ("the quaternions".to_string(), 16),
-    ];
-    for (l, floats) in sh_band_floats(sh_degree).into_iter().enumerate() {
-        out.push((format!("the SH band-{} coefficients", l + 1), floats as u64 * 4));
-    }
+    let mut out = crate::render::per_gaussian_bindings(sh_degree);
+    out.push(("the projected-space gradients".to_string(), V_PROJECTED_STRIDE as u64 * 4));
     out
 }
 

@@ -23,7 +23,7 @@ use crate::output::RenderOutput;
 use sort::{SortDispatch, SortPlan};
 
 /// Bytes of one `Projected` (shaders/common.wgsl).
-pub(crate) const PROJECTED_BYTES: u64 = 32;
+const PROJECTED_BYTES: u64 = 32;
 /// Bytes of one colour (vec4<f32>).
 const COLOR_BYTES: u64 = 16;
 /// Float planes of the output image: rgb (3), alpha, depth.
@@ -42,6 +42,16 @@ const MIN_ISECT_CAPACITY: u64 = 1 << 16;
 const ISECT_GROWTH: f64 = 1.25;
 
 static NEXT_SCENE_ID: AtomicU64 = AtomicU64::new(0);
+
+/// Bytes per Gaussian of the largest per-Gaussian buffers that a render binds whole, by name:
+/// the scene's quaternions and SH bands (the other parameters are smaller) and the projection.
+pub(crate) fn per_gaussian_bindings(sh_degree: u32) -> Vec<(String, u64)> {
+    let mut out = vec![("the projected Gaussians".to_string(), PROJECTED_BYTES), ("the quaternions".to_string(), 16)];
+    for (l, floats) in sh_band_floats(sh_degree).into_iter().enumerate() {
+        out.push((format!("the SH band-{} coefficients", l + 1), floats as u64 * 4));
+    }
+    out
+}
 
 /// A Gaussian scene uploaded to the GPU, one buffer per parameter.
 pub struct GpuScene {
@@ -66,13 +76,11 @@ impl GpuScene {
         g.validate()?;
         let n = u32::try_from(g.len()).map_err(|_| anyhow::anyhow!("{} Gaussians exceed u32", g.len()))?;
         let nb = g.len() as u64;
-        let band_floats = sh_band_floats(g.sh_degree);
-        for (l, &floats) in band_floats.iter().enumerate() {
-            ctx.check_binding(&format!("the SH band-{} coefficients", l + 1), nb * floats as u64 * 4)?;
+        for (what, bytes) in per_gaussian_bindings(g.sh_degree) {
+            ctx.check_binding(&what, nb * bytes)?;
         }
-        ctx.check_binding("the projected Gaussians", nb * PROJECTED_BYTES)?;
         let d = &ctx.device;
-        let bands = split_rows(&g.sh_rest, g.len(), &band_floats);
+        let bands = split_rows(&g.sh_rest, g.len(), &sh_band_floats(g.sh_degree));
         Ok(GpuScene {
             id: NEXT_SCENE_ID.fetch_add(1, Ordering::Relaxed),
             num_gaussians: n,
