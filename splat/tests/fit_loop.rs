@@ -120,7 +120,7 @@ fn a_cap_beyond_the_adapter_stops_the_fit_before_its_first_step() {
         let fits = (limit / bytes) as usize;
         check_capacity(&renderer.ctx, fits, degree).unwrap_or_else(|e| panic!("degree {degree}, {fits}: {e}"));
         let err = check_capacity(&renderer.ctx, fits + 1, degree).unwrap_err().to_string();
-        assert!(err.contains(name), "degree {degree}: {err}");
+        assert!(err.contains(name) && err.contains(&format!("at most {fits} fit")), "degree {degree}: {err}");
     }
     // fit() checks its cap before it steps.
     let cam = camera_at(0.0);

@@ -1,4 +1,5 @@
-//! The `synth` binary: `make-scene` then `info` (text and JSON), and the missing-dataset error.
+//! The `synth` binary: `make-scene` then `info` (text and JSON), a `fit` whose cap no adapter
+//! can bind, and the missing-dataset error.
 
 mod common;
 
@@ -57,6 +58,14 @@ fn make_scene_then_info() {
     let t = String::from_utf8_lossy(&text.stdout);
     assert!(t.contains("procedural (7-Scenes layout + scene.json)") && t.contains("12 frames"), "{t}");
     assert!(!t.contains("\"frames\""), "text mode prints no JSON");
+
+    // A cap no adapter can bind (84 TB of SH band 3) stops the fit before it writes anything.
+    let fit_out = dir.path().join("fit");
+    let fit = synth(&["fit", "--scene", out_s, "--out", fit_out.to_str().unwrap(), "--iters", "2", "--cap-max", "1000000000000"]);
+    assert!(!fit.status.success());
+    let err = String::from_utf8_lossy(&fit.stderr);
+    assert!(err.contains("SH band-3") && err.contains("the fit's cap"), "{err}");
+    assert!(!fit_out.exists(), "no output folder for a refused cap");
 }
 
 #[test]

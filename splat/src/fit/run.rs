@@ -163,9 +163,14 @@ fn per_gaussian_bindings(sh_degree: u32) -> Vec<(String, u64)> {
 /// Fails unless every per-Gaussian binding of a fit of `max_gaussians` fits the adapter, so
 /// that a fit whose MCMC cap is beyond the adapter stops before its first step, not when the
 /// growth reaches the limit hours later.
+/// The error names the largest binding, which sets how many Gaussians fit.
 pub fn check_capacity(ctx: &GpuContext, max_gaussians: usize, sh_degree: u32) -> Result<(), GpuError> {
-    for (what, bytes) in per_gaussian_bindings(sh_degree) {
-        ctx.check_binding(&format!("{what} of {max_gaussians} Gaussians (the fit's cap)"), max_gaussians as u64 * bytes)?;
+    let mut bindings = per_gaussian_bindings(sh_degree);
+    bindings.sort_by_key(|(_, bytes)| std::cmp::Reverse(*bytes));
+    let fits = ctx.device.limits().max_storage_buffer_binding_size / bindings[0].1;
+    for (what, bytes) in bindings {
+        let what = format!("{what} of {max_gaussians} Gaussians (the fit's cap; at most {fits} fit this adapter)");
+        ctx.check_binding(&what, max_gaussians as u64 * bytes)?;
     }
     Ok(())
 }

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use splat::fit::adam::{AdamConfig, ParamGroup};
 use splat::fit::loss::LossConfig;
 use splat::fit::mcmc::McmcConfig;
-use splat::fit::run::{fit, scene_scale, Checkpoint, FitConfig, FitEvent, TrainView};
+use splat::fit::run::{check_capacity, fit, scene_scale, Checkpoint, FitConfig, FitEvent, TrainView};
 use splat::gpu::GpuContext;
 use splat::output::write_atomic;
 use splat::render::Renderer;
@@ -168,8 +168,6 @@ pub fn run(args: &Args) -> Result<()> {
         init: args.init.clone(),
         train_views: ds.frames(Split::Train).len(),
     };
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-
     let with_depth = registered_depth(&ds) && args.depth_lambda > 0.0;
     let train: Vec<TrainView> = ds.frames(Split::Train).iter().map(|f| train_view(f, with_depth)).collect::<Result<_>>()?;
     let init = match &args.init {
@@ -179,6 +177,10 @@ pub fn run(args: &Args) -> Result<()> {
             gaussians_from_points(dataset_points(&ds, &cfg)?, &cfg)?
         }
     };
+    // A cap beyond the adapter fails here, before the output folder exists.
+    let mut renderer = Renderer::new(GpuContext::new(args.adapter.as_deref())?);
+    check_capacity(&renderer.ctx, args.cap_max.max(init.len()), init.sh_degree)?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let resume = load_checkpoint(&args.out, &key)?;
     if let Some(c) = &resume {
         eprintln!("resuming {} at step {}", args.out.display(), c.step);
@@ -195,7 +197,6 @@ pub fn run(args: &Args) -> Result<()> {
         checkpoint_every: args.checkpoint_every,
         seed: args.seed,
     };
-    let mut renderer = Renderer::new(GpuContext::new(args.adapter.as_deref())?);
     let bar = ProgressBar::new(args.iters as u64);
     bar.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} {per_sec} eta {eta} {msg}").expect("template"));
     bar.set_position(resume.as_ref().map_or(0, |c| c.step) as u64);
