@@ -190,8 +190,8 @@ pub fn fit(
         ensure!((v.camera.width, v.camera.height) == (w, h), "{}: training views must share one size ({w}x{h})", v.name);
         ensure!(v.rgb.len() == (w * h * 3) as usize, "{}: rgb has {} values, expected {}", v.name, v.rgb.len(), w * h * 3);
     }
-    let start_count = resume.as_ref().map_or(init.len(), |c| c.gaussians.len());
-    check_capacity(&renderer.ctx, cfg.mcmc.cap_max.max(start_count), init.sh_degree)?;
+    let start = resume.as_ref().map_or(&init, |c| &c.gaussians);
+    check_capacity(&renderer.ctx, cfg.mcmc.cap_max.max(start.len()), start.sh_degree)?;
     let started = Instant::now();
     let features = ShaderFeatures::of(&renderer.ctx);
     let backward = Backward::new(&renderer.ctx.device, features);

@@ -43,10 +43,11 @@ const ISECT_GROWTH: f64 = 1.25;
 
 static NEXT_SCENE_ID: AtomicU64 = AtomicU64::new(0);
 
-/// Bytes per Gaussian of the largest per-Gaussian buffers that a render binds whole, by name:
-/// the scene's quaternions and SH bands (the other parameters are smaller) and the projection.
+/// Bytes per Gaussian of the per-Gaussian buffers that a render binds whole and that can be
+/// the largest, by name: the projection's output and the SH bands (every other parameter and
+/// the colours take at most 16 B, half a projected Gaussian).
 pub(crate) fn per_gaussian_bindings(sh_degree: u32) -> Vec<(String, u64)> {
-    let mut out = vec![("the projected Gaussians".to_string(), PROJECTED_BYTES), ("the quaternions".to_string(), 16)];
+    let mut out = vec![("the projected Gaussians".to_string(), PROJECTED_BYTES)];
     for (l, floats) in sh_band_floats(sh_degree).into_iter().enumerate() {
         out.push((format!("the SH band-{} coefficients", l + 1), floats as u64 * 4));
     }
