@@ -81,7 +81,8 @@ mkdir -p "$run/.done"
 # defaults or fixes may differ, reruns its stage) and every stage before it was reused; records
 # its wall time (replacing an earlier run's line). A stage that must run again because its
 # command, its binary or an earlier stage changed starts from an empty OUTPUT; one killed
-# half-way (no marker) keeps OUTPUT, and the commands resume from it (fit, render, trainer fit).
+# half-way (no marker) keeps OUTPUT, and the commands resume from it (fit, render, trainer fit;
+# refine from its journal beside OUTPUT, which starts afresh by itself when its inputs changed).
 changed=0
 stage() {
   local name="$1" output="$2"; shift 2

@@ -4,7 +4,8 @@
 //! query | initial render | refined render strips, `summary.json`).
 //!
 //! Every input is checked before anything is written: the poses file (named errors from
-//! [`synth::poses::read_poses`]), that every pose names a frame of the scene, and the PLY.
+//! [`synth::poses::read_poses`]), that every pose names a frame of the scene, and the PLY. A
+//! killed run resumes from its journal (`<out stem>.progress.jsonl`, [`crate::journal`]).
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -20,8 +21,9 @@ use splat::gpu::GpuContext;
 use synth::dataset::{DatasetArgs, Split};
 use synth::poses::{format_table, read_poses, summarize, write_poses, ErrorSummary, PoseEntry, PosesFile};
 
+use crate::journal::{journal_path, Done, Found, Journal, RunKey};
 use crate::matcher::MatcherKind;
-use crate::{clean_pose, synthetic, Mode, Outcome, RefineConfig, Refiner};
+use crate::{clean_pose, synthetic, Mode, RefineConfig, Refiner};
 
 /// Query | initial render | refined render strips written by default.
 pub const DEFAULT_EXAMPLES: usize = 3;
@@ -140,35 +142,47 @@ fn strip(query: &image::RgbImage, a: &image::RgbImage, b: &image::RgbImage) -> i
     out
 }
 
+/// The refine stages, in order: inputs (all checked before anything is written), the
+/// journal of an earlier run, the refinement, then the outputs (poses first, then the report).
 pub fn run(args: &Args) -> Result<()> {
-    // 1. Inputs, all checked before anything is written; the output folder made now, so that a
-    // path that cannot be written fails before the refinement rather than after it.
     let dataset = args.dataset.open()?;
+    // Made now, so that a path that cannot be written fails before the refinement, not after.
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating the output folder {}", dir.display()))?;
     }
+    let poses = initial_poses(args, &dataset)?;
+    let gaussians = splat::ply::read_ply(&args.splat)?;
+    if args.perturb_from_gt.is_some() {
+        write_poses(&init_path(&args.out), &poses)?;
+    }
+    let cfg = refine_config(args);
+    let key = run_key(args, &poses, &cfg)?;
+    let ctx = GpuContext::new(args.adapter.as_deref())?;
+    let adapter = ctx.describe();
+    let mut refiner = Refiner::new(ctx, &gaussians, cfg)?;
+    // Opened last of the inputs: a run that cannot start leaves no journal.
+    let path = journal_path(&args.out);
+    let (mut journal, done, found) = Journal::open(&path, &key)?;
+    match found {
+        Found::Resumed => eprintln!("{}: resuming, {} of {} poses already refined", path.display(), done.len(), poses.poses.len()),
+        Found::Replaced => eprintln!("{}: from another run (its poses, model, settings or program differ); starting afresh", path.display()),
+        Found::Nothing => {}
+    }
+    let started = Instant::now();
+    let results = refine_all(&mut refiner, &dataset, &poses, done, &mut journal)?;
+    let refined = refined_poses(&poses, &results);
+    write_poses(&args.out, &refined)?;
+    journal.finish()?;
+    let seconds = started.elapsed().as_secs_f64();
+    write_report(args, &mut refiner, &dataset, &poses, &refined, &results, adapter, seconds)
+}
+
+/// The initial poses, checked: read from `--init` or drawn around the ground truth, every name
+/// a frame of the scene, cut to `--limit`, with ground truth and errors where known.
+fn initial_poses(args: &Args, dataset: &synth::dataset::Dataset) -> Result<PosesFile> {
     let mut poses = match (&args.init, &args.perturb_from_gt) {
         (Some(path), _) => read_poses(path)?,
-        (None, Some(v)) => {
-            let (cm, deg) = (v[0], v[1]);
-            if !(cm.is_finite() && deg.is_finite() && cm >= 0.0 && deg >= 0.0) {
-                bail!("--perturb-from-gt {cm} {deg}: both must be non-negative numbers");
-            }
-            let mut rng = rand_pcg::Pcg64::seed_from_u64(args.seed);
-            let frames = dataset.frames(args.split);
-            if frames.is_empty() {
-                bail!("the {} split of {} has no frames", args.split.as_str(), args.dataset.scene);
-            }
-            let poses = frames
-                .iter()
-                .map(|f| {
-                    let mut e = PoseEntry::new(f.name.clone(), synthetic::perturb_pose(&f.camera.c2w, cm, deg, &mut rng));
-                    e.gt_c2w = Some(f.camera.c2w);
-                    e
-                })
-                .collect();
-            PosesFile { poses, ..Default::default() }
-        }
+        (None, Some(v)) => perturbed_ground_truth(args, dataset, v[0], v[1])?,
         (None, None) => bail!("give --init poses.json or --perturb-from-gt CM DEG"),
     };
     let unknown: Vec<&str> = poses.poses.iter().filter(|p| dataset.frame(&p.name).is_none()).map(|p| p.name.as_str()).collect();
@@ -186,20 +200,40 @@ pub fn run(args: &Args) -> Result<()> {
     if let Some(n) = args.limit {
         poses.poses.truncate(n);
     }
-    let gaussians = splat::ply::read_ply(&args.splat)?;
-    // Ground truth from the dataset where the file has none.
     for p in &mut poses.poses {
         if p.gt_c2w.is_none() {
             p.gt_c2w = dataset.frame(&p.name).map(|f| f.camera.c2w);
         }
     }
     poses.fill_errors();
-    if args.perturb_from_gt.is_some() {
-        write_poses(&init_path(&args.out), &poses)?;
-    }
+    Ok(poses)
+}
 
-    // 2. Refinement.
-    let cfg = RefineConfig {
+/// `--perturb-from-gt CM DEG`: every frame of `--split` at its ground truth moved by exactly
+/// `cm` and turned by exactly `deg`, in directions drawn from `--seed`.
+fn perturbed_ground_truth(args: &Args, dataset: &synth::dataset::Dataset, cm: f64, deg: f64) -> Result<PosesFile> {
+    if !(cm.is_finite() && deg.is_finite() && cm >= 0.0 && deg >= 0.0) {
+        bail!("--perturb-from-gt {cm} {deg}: both must be non-negative numbers");
+    }
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(args.seed);
+    let frames = dataset.frames(args.split);
+    if frames.is_empty() {
+        bail!("the {} split of {} has no frames", args.split.as_str(), args.dataset.scene);
+    }
+    let poses = frames
+        .iter()
+        .map(|f| {
+            let mut e = PoseEntry::new(f.name.clone(), synthetic::perturb_pose(&f.camera.c2w, cm, deg, &mut rng));
+            e.gt_c2w = Some(f.camera.c2w);
+            e
+        })
+        .collect();
+    Ok(PosesFile { poses, ..Default::default() })
+}
+
+/// The refinement settings the flags give; every other field at its default.
+fn refine_config(args: &Args) -> RefineConfig {
+    RefineConfig {
         mode: args.mode,
         passes: args.passes,
         matcher: crate::matcher::MatcherConfig { kind: args.matcher, ..Default::default() },
@@ -212,70 +246,106 @@ pub fn run(args: &Args) -> Result<()> {
         pnp: crate::pnp::PnpConfig { min_inliers: args.min_inliers, seed: args.seed, ..Default::default() },
         photometric: crate::photometric::PhotometricConfig { steps: args.photometric_steps, ..Default::default() },
         ..Default::default()
-    };
-    let ctx = GpuContext::new(args.adapter.as_deref())?;
-    let adapter = ctx.describe();
-    let mut refiner = Refiner::new(ctx, &gaussians, cfg)?;
+    }
+}
+
+/// What a journal must match to be resumed (see [`crate::journal`]).
+fn run_key(args: &Args, poses: &PosesFile, cfg: &RefineConfig) -> Result<RunKey> {
+    let program = std::env::current_exe().context("locating the refine program")?;
+    Ok(RunKey {
+        init: poses.poses.iter().map(|p| (p.name.clone(), p.c2w.to_cols_array())).collect(),
+        splat_sha256: synth::shard::sha256_file(&args.splat)?,
+        dataset: format!("{:?}", args.dataset),
+        config: format!("{cfg:?}"),
+        program_sha256: synth::shard::sha256_file(&program)?,
+    })
+}
+
+/// Refines every pose the journal does not hold yet, recording each in it as it finishes; all
+/// results in the order of `poses`.
+fn refine_all(refiner: &mut Refiner, dataset: &synth::dataset::Dataset, poses: &PosesFile, mut done: Vec<Done>, journal: &mut Journal) -> Result<Vec<Done>> {
     let n = poses.poses.len();
     let tty = std::io::stderr().is_terminal();
     let bar = if tty { ProgressBar::new(n as u64) } else { ProgressBar::hidden() };
     bar.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} {per_sec} eta {eta} {msg}").expect("template"));
-    let started = Instant::now();
-    let mut outcomes: Vec<Outcome> = Vec::with_capacity(n);
-    let mut refined = poses.clone();
-    for (i, entry) in refined.poses.iter_mut().enumerate() {
-        let frame = dataset.frame(&entry.name).expect("checked above");
+    bar.set_position(done.len() as u64);
+    for (i, entry) in poses.poses.iter().enumerate().skip(done.len()) {
+        let frame = dataset.frame(&entry.name).expect("checked by initial_poses");
         let query = frame.load_rgb()?;
         let init = Camera { c2w: clean_pose(&entry.c2w), ..frame.camera };
         let out = refiner.refine(&query, &init).with_context(|| format!("refining {}", entry.name))?;
-        entry.c2w = out.c2w;
-        if out.note.is_some() {
-            entry.note = out.note.clone();
-        }
-        let msg = match (&entry.gt_c2w, &poses.poses[i].gt_c2w) {
-            (Some(gt), Some(_)) => {
-                let (t0, r0) = synth::poses::pose_error(&poses.poses[i].c2w, gt);
+        let result = Done { name: entry.name.clone(), c2w: out.c2w.to_cols_array(), kept_initial: out.kept_initial, note: out.note, seconds: out.seconds };
+        journal.append(&result)?;
+        let msg = match &entry.gt_c2w {
+            Some(gt) => {
+                let (t0, r0) = synth::poses::pose_error(&entry.c2w, gt);
                 let (t1, r1) = synth::poses::pose_error(&out.c2w, gt);
                 format!("{}: {t0:.2} cm {r0:.2} deg -> {t1:.2} cm {r1:.2} deg ({:.2} s)", entry.name, out.seconds)
             }
-            _ => format!("{}: {:.2} s", entry.name, out.seconds),
+            None => format!("{}: {:.2} s", entry.name, out.seconds),
         };
         if tty {
             bar.set_message(msg);
             bar.inc(1);
         } else {
-            eprintln!("[{}/{n}] {msg}{}", i + 1, out.note.as_deref().map(|s| format!(" ({s})")).unwrap_or_default());
+            eprintln!("[{}/{n}] {msg}{}", i + 1, result.note.as_deref().map(|s| format!(" ({s})")).unwrap_or_default());
         }
-        outcomes.push(out);
+        done.push(result);
     }
     bar.finish_and_clear();
-    refined.fill_errors();
+    Ok(done)
+}
 
-    // 3. Outputs: the poses first (atomic), then the report.
-    write_poses(&args.out, &refined)?;
+/// The initial poses with the refined ones in their place, errors recomputed.
+fn refined_poses(poses: &PosesFile, results: &[Done]) -> PosesFile {
+    let mut refined = poses.clone();
+    for (entry, result) in refined.poses.iter_mut().zip(results) {
+        entry.c2w = result.c2w();
+        if result.note.is_some() {
+            entry.note = result.note.clone();
+        }
+    }
+    refined.fill_errors();
+    refined
+}
+
+/// The before/after table (printed), and the report folder: error CDF, example strips and
+/// `summary.json`. `seconds`: this run's refinement (a resumed run's, not the journal's).
+#[allow(clippy::too_many_arguments)]
+fn write_report(
+    args: &Args,
+    refiner: &mut Refiner,
+    dataset: &synth::dataset::Dataset,
+    poses: &PosesFile,
+    refined: &PosesFile,
+    results: &[Done],
+    adapter: String,
+    seconds: f64,
+) -> Result<()> {
     let (before, after) = (poses.errors(), refined.errors());
     let label = match args.mode {
         Mode::Matcher if !args.no_coarse && args.coarse != args.matcher => format!("refined (matcher, {:?} + {:?})", args.matcher, args.coarse).to_lowercase(),
         Mode::Matcher => format!("refined (matcher, {:?})", args.matcher).to_lowercase(),
         Mode::Photometric => "refined (photometric)".to_string(),
     };
-    let mut secs: Vec<f64> = outcomes.iter().map(|o| o.seconds).collect();
+    let secs: Vec<f64> = results.iter().map(|o| o.seconds).collect();
     let mean = secs.iter().sum::<f64>() / secs.len().max(1) as f64;
     let median = synth::poses::median(&secs);
-    secs.clear();
-    let kept = outcomes.iter().filter(|o| o.kept_initial).count();
     let summary = Summary {
         mode: args.mode,
         matcher: args.matcher,
-        poses: n,
-        kept_initial: kept,
+        poses: results.len(),
+        kept_initial: results.iter().filter(|d| d.kept_initial).count(),
         before: (!before.is_empty()).then(|| summarize(&before)),
         after: (!after.is_empty()).then(|| summarize(&after)),
         seconds_per_query_mean: mean,
         seconds_per_query_median: median,
         adapter,
     };
-    println!("{n} poses refined in {:.1} s ({mean:.2} s per query, median {median:.2} s); {kept} kept their initial pose", started.elapsed().as_secs_f64());
+    println!(
+        "{} poses refined ({seconds:.1} s this run, {mean:.2} s per query, median {median:.2} s); {} kept their initial pose",
+        summary.poses, summary.kept_initial
+    );
     if let (Some(b), Some(a)) = (&summary.before, &summary.after) {
         print!("{}", format_table(&[("initial", b), (label.as_str(), a)]));
     } else {
@@ -287,12 +357,12 @@ pub fn run(args: &Args) -> Result<()> {
     if !before.is_empty() {
         synth::plots::error_cdf_png(&dir.join("error_cdf.png"), "pose error CDF", &[("initial", before), (label.as_str(), after)])?;
     }
-    for (entry, out) in refined.poses.iter().zip(&outcomes).take(args.examples) {
-        let frame = dataset.frame(&entry.name).expect("checked");
+    for (entry, start) in refined.poses.iter().zip(&poses.poses).take(args.examples) {
+        let frame = dataset.frame(&entry.name).expect("checked by initial_poses");
         let query = frame.load_rgb()?;
-        let init_c2w: DMat4 = clean_pose(&poses.get(&entry.name).expect("same names").c2w);
+        let init_c2w: DMat4 = clean_pose(&start.c2w);
         let a = refiner.render(&Camera { c2w: init_c2w, ..frame.camera })?.rgb8();
-        let b = refiner.render(&Camera { c2w: out.c2w, ..frame.camera })?.rgb8();
+        let b = refiner.render(&Camera { c2w: entry.c2w, ..frame.camera })?.rgb8();
         let name: String = entry.name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' }).collect();
         splat::output::write_png(&dir.join(format!("example_{name}.png")), &strip(&query, &a, &b))?;
     }

@@ -26,6 +26,7 @@
 
 pub mod cli;
 pub mod image;
+pub mod journal;
 pub mod matcher;
 pub mod photometric;
 pub mod pnp;

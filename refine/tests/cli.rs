@@ -25,6 +25,11 @@ struct Fixture {
 }
 
 fn fixture(tag: &str) -> Fixture {
+    fixture_with(tag, 2)
+}
+
+/// One training frame (sequence 1) and `test_frames` test frames (sequence 2).
+fn fixture_with(tag: &str, test_frames: u32) -> Fixture {
     let dir = std::env::temp_dir().join(format!("refine-cli-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let scene_dir = dir.join("room");
@@ -38,7 +43,7 @@ fn fixture(tag: &str) -> Fixture {
     let base = Camera { fx: 131.25, fy: 131.25, cx: 80.0, cy: 60.0, ..room_camera(W, H) };
     let mut rng = rand_pcg::Pcg64::seed_from_u64(3);
     let mut test = vec![];
-    for (seq, count) in [(1u32, 1u32), (2, 2)] {
+    for (seq, count) in [(1u32, 1u32), (2, test_frames)] {
         for i in 0..count {
             let c2w = perturb_pose(&base.c2w, 20.0, 8.0, &mut rng);
             let img = renderer.render(&scene, &Camera { c2w, ..base }, &RenderOptions::default()).unwrap().rgb8();
@@ -100,6 +105,59 @@ fn refines_perturbed_ground_truth_and_writes_the_report() {
     assert!(o.status.success(), "{}", text(&o));
     let again = read_poses(&f.dir.join("again.json")).unwrap();
     assert!(again.poses.iter().all(|p| p.t_err_cm.unwrap() < 0.2), "{again:?}");
+    let _ = std::fs::remove_dir_all(&f.dir);
+}
+
+#[test]
+fn a_killed_run_resumes_from_its_journal_and_gives_the_uninterrupted_result() {
+    let f = fixture_with("resume", 6);
+    let args = |out: &str| -> Vec<String> {
+        ["--perturb-from-gt", "8", "3", "--splat", "room.ply", "--scene", "room", "--data-root", ".", "--examples", "0", "--out", out]
+            .map(String::from)
+            .to_vec()
+    };
+    let whole = refine(&f.dir, &args("whole.json").iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(whole.status.success(), "{}", text(&whole));
+    assert!(!f.dir.join("whole.progress.jsonl").exists(), "the journal is removed once the output is written");
+
+    // SIGKILL as soon as the journal holds its header and two finished queries.
+    let journal = f.dir.join("killed.progress.jsonl");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_refine"))
+        .current_dir(&f.dir)
+        .args(args("killed.json"))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let lines = || std::fs::read_to_string(&journal).map_or(0, |t| t.lines().count());
+    while lines() < 3 {
+        assert!(child.try_wait().unwrap().is_none(), "refine ended before it could be killed");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let held = lines() - 1;
+    assert!((2..6).contains(&held), "killed part-way ({held} of 6 in the journal)");
+    assert!(!f.dir.join("killed.json").exists(), "no output from a killed run");
+
+    let resumed = refine(&f.dir, &args("killed.json").iter().map(String::as_str).collect::<Vec<_>>());
+    let log = text(&resumed);
+    assert!(resumed.status.success(), "{log}");
+    assert!(log.contains(&format!("resuming, {held} of 6 poses already refined")), "{log}");
+    assert!(log.contains(&format!("[{}/6]", held + 1)) && !log.contains(&format!("[{held}/6]")), "only the rest is refined:\n{log}");
+    assert!(!journal.exists());
+    let (a, b) = (read_poses(&f.dir.join("whole.json")).unwrap(), read_poses(&f.dir.join("killed.json")).unwrap());
+    assert_eq!(a, b, "the resumed run's poses are the uninterrupted run's");
+    // And they are refined: every start is 8 cm off.
+    assert!(a.poses.iter().all(|p| p.t_err_cm.unwrap() < 4.0), "{a:?}");
+
+    // Other settings beside a journal start afresh.
+    std::fs::copy(f.dir.join("whole.init.json"), f.dir.join("start.json")).unwrap();
+    let stale = f.dir.join("other.progress.jsonl");
+    std::fs::write(&stale, "{\"key\": 1}\n").unwrap();
+    let o = refine(&f.dir, &["--init", "start.json", "--splat", "room.ply", "--scene", "room", "--data-root", ".", "--examples", "0", "--out", "other.json", "--limit", "1"]);
+    let log = text(&o);
+    assert!(o.status.success() && log.contains("starting afresh") && log.contains("[1/1]"), "{log}");
     let _ = std::fs::remove_dir_all(&f.dir);
 }
 
