@@ -259,6 +259,20 @@ enum PassFailure {
 }
 
 /// A pose estimate with its render and how well that render lines up with the query.
+/// What a pass's pose must line up with the query better than (ZNCC of renders).
+#[derive(Clone, Copy)]
+struct PassBaseline {
+    /// The current pose's score.
+    current: f64,
+    /// The last confirmed pose's score (at first the initial one's).
+    confirmed: f64,
+    /// The current pose is a coarse one awaiting confirmation: a start to match from, not a
+    /// pose to beat, so a fine pose from it need only beat `confirmed` (seen on the procedural
+    /// scene: LK poses with 20-37 inliers from 8-15-inlier SIFT poses scored a ZNCC 0.001-0.04
+    /// below the SIFT pose's and were dropped, and the initial pose kept).
+    awaiting: bool,
+}
+
 struct Aligned {
     cam: Camera,
     render: RenderOutput,
@@ -393,41 +407,10 @@ impl Refiner {
         let mut note = None;
         for pass in 0..self.cfg.passes.max(1) {
             let fine = self.cfg.matcher.kind;
-            // A coarse pose awaiting confirmation is a start to match from, not a pose to beat: a
-            // fine pose from it need only line up better than the last confirmed one (seen on the
-            // procedural scene: LK poses with 20-37 inliers from 8-15-inlier SIFT poses scored a
-            // ZNCC 0.001-0.04 below the SIFT pose's and were dropped, and the initial pose kept).
+            // A coarse pose awaiting confirmation is a start, not a pose to beat ([`PassBaseline`]).
             let awaiting = passes.last().is_some_and(|p| !confirms(p, fine, self.cfg.pnp.min_inliers));
-            // The fine matcher first; the coarse one where it finds no pose (a start beyond its
-            // reach), or on the first pass also where its pose is no better.
-            let kinds: Vec<MatcherKind> = match self.cfg.coarse {
-                Some(coarse) if coarse != fine => vec![fine, coarse],
-                _ => vec![fine],
-            };
-            let mut failures = vec![];
-            let mut taken = None;
-            for kind in kinds {
-                let coarse = Some(kind) == self.cfg.coarse && kind != fine;
-                let baseline = if awaiting && !coarse { confirmed_score } else { current.score };
-                match self.try_pass(&current, baseline, &query, kind, coarse, pass)? {
-                    Ok(step) => {
-                        taken = Some(step);
-                        break;
-                    }
-                    Err(PassFailure::NoPose(why)) => failures.push(format!("{kind:?}: {why}").to_lowercase()),
-                    // After the first pass a fine pose no better than the current one means
-                    // converged: the coarse matcher cannot do better.
-                    Err(PassFailure::NotBetter { why, step_cm }) => {
-                        failures.push(format!("{kind:?}: {why}").to_lowercase());
-                        if !coarse {
-                            rejected_fine.push((passes.len(), step_cm));
-                        }
-                        if pass > 0 {
-                            break;
-                        }
-                    }
-                }
-            }
+            let baseline = PassBaseline { current: current.score, confirmed: confirmed_score, awaiting };
+            let (taken, failures) = self.pass_with_fallback(&current, baseline, &query, pass, passes.len(), &mut rejected_fine)?;
             let Some((next, report)) = taken else {
                 let kept = if passes.is_empty() { "kept the initial pose".to_string() } else { format!("kept pass {pass}'s pose") };
                 note = Some(format!("{kept}: pass {} found no better pose ({})", pass + 1, failures.join("; ")));
@@ -444,38 +427,92 @@ impl Refiner {
                 break;
             }
         }
-        // A coarse pose with fewer inliers than a fine one needs is only a start: where no fine
-        // pass confirmed it, the last confirmed pose (or the initial one) stands.
-        let confirmed = confirmed_passes(&passes, self.cfg.matcher.kind, self.cfg.pnp.min_inliers);
-        if confirmed < passes.len() {
-            let last = &passes[passes.len() - 1];
-            let kept = if confirmed == 0 { "kept the initial pose".to_string() } else { format!("kept pass {confirmed}'s pose") };
-            // The later pass's failure, without its own "kept ..." (superseded here).
-            let why = note.take().map(|n: String| format!("; then {}", n.split_once(": ").map_or(n.as_str(), |(_, r)| r))).unwrap_or_default();
-            note = Some(format!(
-                "{kept}: the {:?} pose of pass {} ({} inliers, fewer than {}) was not confirmed by a {:?} pass{why}",
-                last.matcher,
-                passes.len(),
-                last.inliers,
-                self.cfg.pnp.min_inliers,
-                self.cfg.matcher.kind
-            ));
-            passes.truncate(confirmed);
-            poses.truncate(confirmed);
-        }
-        let fine = self.cfg.matcher.kind;
-        if !is_fixed_point(&passes, &rejected_fine, fine, self.cfg.fixed_point_cm) {
-            note = Some(format!(
-                "kept the initial pose: pass {}'s pose is not a fixed point of the {fine:?} pass (no {fine:?} step into or from it under {} cm{})",
-                passes.len(),
-                self.cfg.fixed_point_cm,
-                note.map(|n| format!("; {n}")).unwrap_or_default()
-            ));
-            passes.clear();
-            poses.clear();
-        }
+        self.drop_unconfirmed(&mut passes, &mut poses, &mut note);
+        self.require_fixed_point(&mut passes, &mut poses, &rejected_fine, &mut note);
         let c2w = poses.last().copied().unwrap_or(init.c2w);
         Ok(Outcome { c2w, kept_initial: passes.is_empty(), note, passes, losses: vec![], seconds: 0.0 })
+    }
+
+    /// One pass: the fine matcher first, then the coarse one where it finds no pose (a start
+    /// beyond its reach), or on the first pass also where its pose is no better. The taken
+    /// pose and its report, or why none was; fine poses not taken go to `rejected_fine` as
+    /// (passes taken before, step in cm), evidence for [`is_fixed_point`].
+    #[allow(clippy::type_complexity)]
+    fn pass_with_fallback(
+        &mut self,
+        current: &Aligned,
+        baseline: PassBaseline,
+        query: &Query,
+        pass: usize,
+        taken_before: usize,
+        rejected_fine: &mut Vec<(usize, f64)>,
+    ) -> Result<(Option<(Aligned, PassReport)>, Vec<String>)> {
+        let fine = self.cfg.matcher.kind;
+        let kinds: Vec<MatcherKind> = match self.cfg.coarse {
+            Some(coarse) if coarse != fine => vec![fine, coarse],
+            _ => vec![fine],
+        };
+        let mut failures = vec![];
+        for kind in kinds {
+            let coarse = Some(kind) == self.cfg.coarse && kind != fine;
+            let beat = if baseline.awaiting && !coarse { baseline.confirmed } else { baseline.current };
+            match self.try_pass(current, beat, query, kind, coarse, pass)? {
+                Ok(step) => return Ok((Some(step), failures)),
+                Err(PassFailure::NoPose(why)) => failures.push(format!("{kind:?}: {why}").to_lowercase()),
+                // After the first pass a fine pose no better than the current one means
+                // converged: the coarse matcher cannot do better.
+                Err(PassFailure::NotBetter { why, step_cm }) => {
+                    failures.push(format!("{kind:?}: {why}").to_lowercase());
+                    if !coarse {
+                        rejected_fine.push((taken_before, step_cm));
+                    }
+                    if pass > 0 {
+                        break;
+                    }
+                }
+            }
+        }
+        Ok((None, failures))
+    }
+
+    /// A coarse pose with fewer inliers than a fine one needs is only a start: where no fine
+    /// pass confirmed it, the last confirmed pose (or the initial one) stands.
+    fn drop_unconfirmed(&self, passes: &mut Vec<PassReport>, poses: &mut Vec<DMat4>, note: &mut Option<String>) {
+        let confirmed = confirmed_passes(passes, self.cfg.matcher.kind, self.cfg.pnp.min_inliers);
+        if confirmed == passes.len() {
+            return;
+        }
+        let last = &passes[passes.len() - 1];
+        let kept = if confirmed == 0 { "kept the initial pose".to_string() } else { format!("kept pass {confirmed}'s pose") };
+        // The later pass's failure, without its own "kept ..." (superseded here).
+        let why = note.take().map(|n: String| format!("; then {}", n.split_once(": ").map_or(n.as_str(), |(_, r)| r))).unwrap_or_default();
+        *note = Some(format!(
+            "{kept}: the {:?} pose of pass {} ({} inliers, fewer than {}) was not confirmed by a {:?} pass{why}",
+            last.matcher,
+            passes.len(),
+            last.inliers,
+            self.cfg.pnp.min_inliers,
+            self.cfg.matcher.kind
+        ));
+        passes.truncate(confirmed);
+        poses.truncate(confirmed);
+    }
+
+    /// With [`RefineConfig::fixed_point_cm`] set, the initial pose stands unless the refined
+    /// one is a fixed point of the fine pass.
+    fn require_fixed_point(&self, passes: &mut Vec<PassReport>, poses: &mut Vec<DMat4>, rejected_fine: &[(usize, f64)], note: &mut Option<String>) {
+        let fine = self.cfg.matcher.kind;
+        if is_fixed_point(passes, rejected_fine, fine, self.cfg.fixed_point_cm) {
+            return;
+        }
+        *note = Some(format!(
+            "kept the initial pose: pass {}'s pose is not a fixed point of the {fine:?} pass (no {fine:?} step into or from it under {} cm{})",
+            passes.len(),
+            self.cfg.fixed_point_cm,
+            note.take().map(|n| format!("; {n}")).unwrap_or_default()
+        ));
+        passes.clear();
+        poses.clear();
     }
 
     /// One render-match-solve pass from `current` with `kind` (`coarse`: against a render of a

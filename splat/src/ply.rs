@@ -403,6 +403,12 @@ struct Field {
     ty: Scalar,
 }
 
+/// A vertex element's properties: each one's name, byte offset and type, and the record size.
+struct VertexLayout<'h> {
+    offsets: Vec<(&'h str, usize, Scalar)>,
+    stride: usize,
+}
+
 fn read_impl<R: BufRead>(mut r: R, name: &str, file_len: Option<u64>) -> Result<Gaussians, PlyError> {
     let path = || name.to_string();
     let text = read_header_text(&mut r, name)?;
@@ -414,76 +420,96 @@ fn read_impl<R: BufRead>(mut r: R, name: &str, file_len: Option<u64>) -> Result<
         e => return Err(PlyError::Encoding { path: path(), encoding: e.to_string() }),
     }
     let elements: Vec<&ElementDef> = header.elements.values().collect();
-    let vi = elements
-        .iter()
-        .position(|e| e.name == "vertex")
-        .ok_or_else(|| PlyError::NoVertex { path: path() })?;
+    let vi = elements.iter().position(|e| e.name == "vertex").ok_or_else(|| PlyError::NoVertex { path: path() })?;
     let vertex = elements[vi];
-
-    // Property offsets within a vertex record.
-    let mut offsets: Vec<(&str, usize, Scalar)> = Vec::with_capacity(vertex.properties.len());
-    let mut stride = 0usize;
-    for p in vertex.properties.values() {
-        let ty = match &p.data_type {
-            PropertyType::Scalar(t) => Scalar::of(t),
-            PropertyType::List(..) => {
-                return Err(PlyError::Property {
-                    path: path(),
-                    problem: format!(
-                        "vertex property `{}` is a list; only scalar vertex properties are supported",
-                        p.name
-                    ),
-                })
-            }
-        };
-        offsets.push((p.name.as_str(), stride, ty));
-        stride += ty.size();
-    }
-    let rest_count = offsets
-        .iter()
-        .filter(|(n, ..)| n.strip_prefix("f_rest_").is_some_and(|i| i.parse::<usize>().is_ok()))
-        .count();
-    let degree = (0..=MAX_SH_DEGREE)
-        .find(|&d| 3 * sh_rest_coeffs(d) == rest_count)
-        .ok_or_else(|| PlyError::ShRestCount { path: path(), count: rest_count })?;
+    let layout = vertex_layout(vertex, name)?;
+    let degree = sh_degree_of(&layout, name)?;
     let names = required_names(degree);
     let fields: Vec<Field> = names
         .iter()
         .map(|n| {
-            offsets
+            layout
+                .offsets
                 .iter()
                 .find(|(p, ..)| p == n)
                 .map(|&(_, offset, ty)| Field { offset, ty })
                 .ok_or_else(|| PlyError::MissingProperty { path: path(), property: n.clone() })
         })
         .collect::<Result<_, _>>()?;
-
     // Size check before anything is allocated or skipped.
-    let count = vertex.count;
-    let vertex_bytes = count as u128 * stride as u128;
     if let Some(len) = file_len {
-        let mut before: u128 = text.len() as u128;
-        for e in &elements[..vi] {
-            // Fixed-size elements count fully; list properties at least their count byte(s).
-            let rec: u128 = e
-                .properties
-                .values()
-                .map(|p| match &p.data_type {
-                    PropertyType::Scalar(t) | PropertyType::List(t, _) => Scalar::of(t).size() as u128,
-                })
-                .sum();
-            before += rec * e.count as u128;
-        }
-        let available = u128::from(len).saturating_sub(before);
-        if vertex_bytes > available {
-            return Err(PlyError::TooLarge { path: path(), count, expected: vertex_bytes, available });
-        }
+        check_vertex_bytes(len, text.len(), &elements[..vi], vertex.count, layout.stride, name)?;
     }
-
     for e in &elements[..vi] {
         skip_element(&mut r, e, name)?;
     }
+    read_vertices(&mut r, vertex.count, layout.stride, degree, &fields, &names, name)
+}
 
+/// Offsets and types of the vertex properties; list properties are refused.
+fn vertex_layout<'h>(vertex: &'h ElementDef, name: &str) -> Result<VertexLayout<'h>, PlyError> {
+    let mut offsets = Vec::with_capacity(vertex.properties.len());
+    let mut stride = 0usize;
+    for p in vertex.properties.values() {
+        let ty = match &p.data_type {
+            PropertyType::Scalar(t) => Scalar::of(t),
+            PropertyType::List(..) => {
+                return Err(PlyError::Property {
+                    path: name.to_string(),
+                    problem: format!("vertex property `{}` is a list; only scalar vertex properties are supported", p.name),
+                })
+            }
+        };
+        offsets.push((p.name.as_str(), stride, ty));
+        stride += ty.size();
+    }
+    Ok(VertexLayout { offsets, stride })
+}
+
+/// The SH degree that the count of `f_rest_<i>` properties gives.
+fn sh_degree_of(layout: &VertexLayout<'_>, name: &str) -> Result<u32, PlyError> {
+    let rest_count =
+        layout.offsets.iter().filter(|(n, ..)| n.strip_prefix("f_rest_").is_some_and(|i| i.parse::<usize>().is_ok())).count();
+    (0..=MAX_SH_DEGREE)
+        .find(|&d| 3 * sh_rest_coeffs(d) == rest_count)
+        .ok_or_else(|| PlyError::ShRestCount { path: name.to_string(), count: rest_count })
+}
+
+/// Fails when a file of `len` bytes cannot hold `count` vertices of `stride` bytes after its
+/// header and the elements before the vertices (fixed-size ones fully, list properties at
+/// least their count byte(s)).
+fn check_vertex_bytes(len: u64, header_bytes: usize, before: &[&ElementDef], count: usize, stride: usize, name: &str) -> Result<(), PlyError> {
+    let vertex_bytes = count as u128 * stride as u128;
+    let mut used = header_bytes as u128;
+    for e in before {
+        let rec: u128 = e
+            .properties
+            .values()
+            .map(|p| match &p.data_type {
+                PropertyType::Scalar(t) | PropertyType::List(t, _) => Scalar::of(t).size() as u128,
+            })
+            .sum();
+        used += rec * e.count as u128;
+    }
+    let available = u128::from(len).saturating_sub(used);
+    if vertex_bytes > available {
+        return Err(PlyError::TooLarge { path: name.to_string(), count, expected: vertex_bytes, available });
+    }
+    Ok(())
+}
+
+/// Reads `count` vertex records in chunks of [`CHUNK_BYTES`], decoding `fields` (in the order
+/// of `names`, [`required_names`]) and refusing a non-finite value or a short file.
+fn read_vertices<R: BufRead>(
+    r: &mut R,
+    count: usize,
+    stride: usize,
+    degree: u32,
+    fields: &[Field],
+    names: &[String],
+    name: &str,
+) -> Result<Gaussians, PlyError> {
+    let path = || name.to_string();
     let k = sh_rest_coeffs(degree);
     let mut g = Gaussians { sh_degree: degree, ..Default::default() };
     let chunk = (CHUNK_BYTES / stride.max(1)).max(1);
@@ -500,12 +526,12 @@ fn read_impl<R: BufRead>(mut r: R, name: &str, file_len: Option<u64>) -> Result<
     while done < count {
         let n = chunk.min(count - done);
         let bytes = &mut buf[..n * stride];
-        let got = read_full(&mut r, bytes).map_err(|source| PlyError::Io { path: path(), source })?;
+        let got = read_full(r, bytes).map_err(|source| PlyError::Io { path: path(), source })?;
         if got < bytes.len() {
             return Err(PlyError::Truncated {
                 path: path(),
                 what: format!("vertex data ({count} vertices of {stride} bytes)"),
-                expected: vertex_bytes,
+                expected: count as u128 * stride as u128,
                 found: (done * stride + got) as u128,
             });
         }
@@ -514,31 +540,31 @@ fn read_impl<R: BufRead>(mut r: R, name: &str, file_len: Option<u64>) -> Result<
                 let x = f.ty.decode(&rec[f.offset..]);
                 let x32 = x as f32;
                 if !x32.is_finite() {
-                    return Err(PlyError::NonFinite {
-                        path: path(),
-                        index: done + v,
-                        property: names[slot].clone(),
-                        value: x,
-                    });
+                    return Err(PlyError::NonFinite { path: path(), index: done + v, property: names[slot].clone(), value: x });
                 }
                 *out = x32;
             }
-            let s = &vals;
-            g.means.push([s[0], s[1], s[2]]);
-            g.sh_dc.push([s[3], s[4], s[5]]);
-            for j in 0..k {
-                for c in 0..3 {
-                    g.sh_rest.push(s[6 + c * k + j]);
-                }
-            }
-            let o = 6 + 3 * k;
-            g.opacity_logits.push(s[o]);
-            g.log_scales.push([s[o + 1], s[o + 2], s[o + 3]]);
-            g.quats.push([s[o + 4], s[o + 5], s[o + 6], s[o + 7]]);
+            push_vertex(&mut g, &vals, k);
         }
         done += n;
     }
     Ok(g)
+}
+
+/// Appends one vertex's values, in [`required_names`] order (the PLY's SH rest is
+/// channel-major, the model's coefficient-major).
+fn push_vertex(g: &mut Gaussians, s: &[f32], k: usize) {
+    g.means.push([s[0], s[1], s[2]]);
+    g.sh_dc.push([s[3], s[4], s[5]]);
+    for j in 0..k {
+        for c in 0..3 {
+            g.sh_rest.push(s[6 + c * k + j]);
+        }
+    }
+    let o = 6 + 3 * k;
+    g.opacity_logits.push(s[o]);
+    g.log_scales.push([s[o + 1], s[o + 2], s[o + 3]]);
+    g.quats.push([s[o + 4], s[o + 5], s[o + 6], s[o + 7]]);
 }
 
 #[cfg(test)]

@@ -147,3 +147,73 @@ fn a_cap_beyond_the_adapter_stops_the_fit_before_its_first_step() {
     assert!(err.to_string().contains("SH band-3") && err.to_string().contains("cap"), "{err}");
     assert_eq!(events, 0, "no step ran");
 }
+
+/// Largest absolute difference between two models' parameters (same count).
+fn max_param_diff(a: &splat::gaussians::Gaussians, b: &splat::gaussians::Gaussians) -> f32 {
+    assert_eq!(a.len(), b.len());
+    let flat = |g: &splat::gaussians::Gaussians| -> Vec<f32> {
+        let mut v: Vec<f32> = g.means.iter().chain(&g.log_scales).chain(&g.sh_dc).flatten().copied().collect();
+        v.extend(g.quats.iter().flatten());
+        v.extend(&g.opacity_logits);
+        v.extend(&g.sh_rest);
+        v
+    };
+    flat(a).iter().zip(flat(b)).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+}
+
+#[test]
+fn a_fit_resumed_from_its_checkpoint_takes_the_uninterrupted_fits_next_step() {
+    let centre = camera_at(0.0);
+    let cfg = RandomSceneConfig {
+        num_gaussians: 200,
+        sh_degree: 1,
+        seed: 4,
+        depth_range: (2.0, 3.0),
+        log_scale_range: (-3.0, -2.2),
+        behind_share: 0.0,
+        offscreen_share: 0.0,
+        extreme_share: 0.0,
+    };
+    let truth = random_scene(&cfg, &centre);
+    let views: Vec<TrainView> = (0..6).map(|k| view(&truth, camera_at(-0.4 + k as f64 / 7.5), format!("train-{k}"))).collect();
+    let mut init = truth.clone();
+    init.sh_dc.iter_mut().for_each(|c| *c = [rgb_to_sh_dc(0.5); 3]);
+    // Checkpoint after 40 steps, then one more: the resumed fit runs that one step.
+    let k = 40;
+    let cams: Vec<Camera> = views.iter().map(|v| v.camera).collect();
+    let fit_cfg = FitConfig {
+        iters: k + 1,
+        mcmc: McmcConfig::default(),
+        loss: LossConfig::with_depth(),
+        adam: AdamConfig { scene_scale: scene_scale(&cams), total_steps: 100, ..Default::default() },
+        background: [0.0; 3],
+        log_every: 0,
+        checkpoint_every: k,
+        seed: 2,
+    };
+    let mut renderer = Renderer::new(GpuContext::new(None).expect("a wgpu adapter (lavapipe)"));
+    let mut saved = None;
+    let whole = fit(&mut renderer, init.clone(), &views, &fit_cfg, None, |e| {
+        if let FitEvent::Checkpoint(c) = e {
+            saved = Some(c.clone());
+        }
+        Ok(())
+    })
+    .unwrap();
+    let saved = saved.expect("a checkpoint at step 40");
+    assert_eq!(saved.step, k);
+    let resumed = fit(&mut renderer, init.clone(), &views, &fit_cfg, Some(saved.clone()), |_| Ok(())).unwrap();
+    assert_eq!(resumed.steps_run, 1);
+    // The same step without the saved Adam moments: what a resume that lost them would do.
+    let zeroed = splat::fit::run::Checkpoint {
+        moments: saved.moments.iter().map(|(m1, m2)| (vec![0.0; m1.len()], vec![0.0; m2.len()])).collect(),
+        ..saved.clone()
+    };
+    let no_moments = fit(&mut renderer, init, &views, &fit_cfg, Some(zeroed), |_| Ok(())).unwrap();
+    let (same, lost) = (max_param_diff(&whole.gaussians, &resumed.gaussians), max_param_diff(&whole.gaussians, &no_moments.gaussians));
+    let moved = max_param_diff(&saved.gaussians, &whole.gaussians);
+    eprintln!("step 41 moved the model by {moved:e}; resumed vs whole {same:e}; without moments {lost:e}");
+    // Float atomics in the backward pass sum in any order: last-bit differences only.
+    assert!(same < 1e-5, "resumed vs uninterrupted: {same:e}");
+    assert!(lost > 100.0 * same.max(1e-7), "the oracle must tell lost moments apart: {lost:e} vs {same:e}");
+}

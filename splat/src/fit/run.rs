@@ -184,104 +184,179 @@ pub fn fit(
     resume: Option<Checkpoint>,
     mut on_event: impl FnMut(FitEvent<'_>) -> Result<()>,
 ) -> Result<FitOutcome> {
+    let (w, h) = check_views(views)?;
+    let start = resume.as_ref().map_or(&init, |c| &c.gaussians);
+    check_capacity(&renderer.ctx, cfg.mcmc.cap_max.max(start.len()), start.sh_degree)?;
+    let started = Instant::now();
+    let (gaussians, first_step, mut curve, moments) = match resume {
+        Some(c) => (c.gaussians, c.step, c.curve, Some(c.moments)),
+        None => (init, 0, Vec::new(), None),
+    };
+    let has_depth = views.iter().all(|v| v.depth.is_some());
+    let mut run = FitRun::new(renderer, &gaussians, (w, h), has_depth, cfg, moments)?;
+    drop(gaussians);
+    let order = view_order(views.len(), cfg.iters, cfg.seed);
+    for step in first_step..cfg.iters {
+        let view = &views[order[step as usize]];
+        run.step(renderer, view, step)?;
+        if cfg.log_every > 0 && step % cfg.log_every == 0 {
+            let event = run.log(renderer, view, step)?;
+            if let FitEvent::Log { loss, .. } = event {
+                curve.push((step, loss));
+            }
+            on_event(event)?;
+        }
+        if cfg.mcmc.is_refine_step(step, cfg.iters) {
+            run.refine(renderer, step)?;
+        }
+        let next = step + 1;
+        if cfg.checkpoint_every > 0 && next % cfg.checkpoint_every == 0 && next < cfg.iters {
+            on_event(FitEvent::Checkpoint(&run.checkpoint(renderer, next, &curve)))?;
+        }
+        on_event(FitEvent::Step { step })?;
+    }
+    let gaussians = run.gaussians(renderer);
+    Ok(FitOutcome { gaussians, curve, seconds: started.elapsed().as_secs_f64(), steps_run: cfg.iters.saturating_sub(first_step) })
+}
+
+/// The views' shared size; fails on an empty set, mixed sizes or an image of the wrong length.
+fn check_views(views: &[TrainView]) -> Result<(u32, u32)> {
     ensure!(!views.is_empty(), "no training views");
     let (w, h) = (views[0].camera.width, views[0].camera.height);
     for v in views {
         ensure!((v.camera.width, v.camera.height) == (w, h), "{}: training views must share one size ({w}x{h})", v.name);
         ensure!(v.rgb.len() == (w * h * 3) as usize, "{}: rgb has {} values, expected {}", v.name, v.rgb.len(), w * h * 3);
     }
-    let start = resume.as_ref().map_or(&init, |c| &c.gaussians);
-    check_capacity(&renderer.ctx, cfg.mcmc.cap_max.max(start.len()), start.sh_degree)?;
-    let started = Instant::now();
-    let features = ShaderFeatures::of(&renderer.ctx);
-    let backward = Backward::new(&renderer.ctx.device, features);
-    let mcmc_kernels = McmcKernels::new(&renderer.ctx.device);
-    let has_depth = views.iter().all(|v| v.depth.is_some());
-    let loss_cfg = if has_depth { cfg.loss } else { LossConfig { lambda_depth: 0.0, ..cfg.loss } };
-    let loss = LossPlan::new(&renderer.ctx, w, h, loss_cfg)?;
-    let d = renderer.ctx.device.clone();
-    let q = renderer.ctx.queue.clone();
-    let target_rgb = buffers::storage(&d, "target_rgb", (w * h * 3) as u64 * 4);
-    let target_depth = has_depth.then(|| buffers::storage(&d, "target_depth", (w * h) as u64 * 4));
-    let v_image = buffers::storage(&d, "v_image", (w * h * 5) as u64 * 4);
-    let opts = RenderOptions { background: cfg.background };
+    Ok((w, h))
+}
 
-    let (mut gaussians, first_step, mut curve, moments) = match resume {
-        Some(c) => (c.gaussians, c.step, c.curve, Some(c.moments)),
-        None => (init, 0, Vec::new(), None),
-    };
-    let mut model = Model::new(renderer, &mcmc_kernels, &gaussians, &cfg.mcmc)?;
-    let mut adam = GaussianAdam::new(&renderer.ctx, model.scene.num_gaussians, model.scene.sh_degree, cfg.adam)?;
-    if let Some(m) = moments {
-        for (group, (m1, m2)) in ParamGroup::ALL.iter().zip(&m) {
+/// The GPU state of a running fit: kernels, loss plan, target and image-gradient buffers, the
+/// model (rebuilt at refine steps) and Adam.
+struct FitRun<'c> {
+    cfg: &'c FitConfig,
+    backward: Backward,
+    mcmc_kernels: McmcKernels,
+    loss: LossPlan,
+    /// `[h][w][3]` RGB and `[h][w]` depth of the step's view.
+    target_rgb: wgpu::Buffer,
+    target_depth: Option<wgpu::Buffer>,
+    /// `[h][w][5]` loss gradient with respect to the rendered RGB, depth and alpha.
+    v_image: wgpu::Buffer,
+    /// The loss's bind group and the render buffer it was made for.
+    loss_bindings: Option<(wgpu::Buffer, super::loss::LossBindings)>,
+    /// `None` only inside [`Self::refine`], between dropping the old model and uploading the new.
+    model: Option<Model>,
+    adam: GaussianAdam,
+}
+
+impl<'c> FitRun<'c> {
+    fn new(
+        renderer: &Renderer,
+        gaussians: &Gaussians,
+        (w, h): (u32, u32),
+        has_depth: bool,
+        cfg: &'c FitConfig,
+        moments: Option<Vec<(Vec<f32>, Vec<f32>)>>,
+    ) -> Result<Self> {
+        let features = ShaderFeatures::of(&renderer.ctx);
+        let d = &renderer.ctx.device;
+        let mcmc_kernels = McmcKernels::new(d);
+        let loss_cfg = if has_depth { cfg.loss } else { LossConfig { lambda_depth: 0.0, ..cfg.loss } };
+        let model = Model::new(renderer, &mcmc_kernels, gaussians, &cfg.mcmc)?;
+        let adam = GaussianAdam::new(&renderer.ctx, model.scene.num_gaussians, model.scene.sh_degree, cfg.adam)?;
+        for (group, (m1, m2)) in ParamGroup::ALL.iter().zip(moments.iter().flatten()) {
             adam.write_moments(&renderer.ctx, *group, m1, m2);
         }
+        Ok(FitRun {
+            cfg,
+            backward: Backward::new(d, features),
+            mcmc_kernels,
+            loss: LossPlan::new(&renderer.ctx, w, h, loss_cfg)?,
+            target_rgb: buffers::storage(d, "target_rgb", (w * h * 3) as u64 * 4),
+            target_depth: has_depth.then(|| buffers::storage(d, "target_depth", (w * h) as u64 * 4)),
+            v_image: buffers::storage(d, "v_image", (w * h * 5) as u64 * 4),
+            loss_bindings: None,
+            model: Some(model),
+            adam,
+        })
     }
-    let order = view_order(views.len(), cfg.iters, cfg.seed);
-    let mut loss_bindings: Option<(wgpu::Buffer, super::loss::LossBindings)> = None;
 
-    for step in first_step..cfg.iters {
-        let view = &views[order[step as usize]];
-        q.write_buffer(&target_rgb, 0, bytemuck::cast_slice(&view.rgb));
-        if let (Some(buf), Some(depth)) = (&target_depth, &view.depth) {
+    /// One optimisation step on `view`, in one submission: forward, loss, backward,
+    /// regularisation gradients, Adam, position noise.
+    fn step(&mut self, renderer: &mut Renderer, view: &TrainView, step: u32) -> Result<()> {
+        let (d, q) = (renderer.ctx.device.clone(), renderer.ctx.queue.clone());
+        let model = self.model.as_ref().expect("a model");
+        q.write_buffer(&self.target_rgb, 0, bytemuck::cast_slice(&view.rgb));
+        if let (Some(buf), Some(depth)) = (&self.target_depth, &view.depth) {
             q.write_buffer(buf, 0, bytemuck::cast_slice(depth));
         }
         let mut encoder = d.create_command_encoder(&Default::default());
+        let opts = RenderOptions { background: self.cfg.background };
         renderer.encode_forward(&mut encoder, &model.scene, &view.camera, &opts)?;
         // The loss reads the frame's output buffer; bind it again only when the renderer
         // reallocated its frame buffers (new scene after a refine step, grown capacity).
         let render_buf = &renderer.frame_buffers().expect("encoded").out_image;
-        if loss_bindings.as_ref().is_none_or(|(bound, _)| bound != render_buf) {
-            loss_bindings = Some((render_buf.clone(), loss.bind(&d, render_buf, &target_rgb, target_depth.as_ref(), &v_image)));
+        if self.loss_bindings.as_ref().is_none_or(|(bound, _)| bound != render_buf) {
+            let bindings = self.loss.bind(&d, render_buf, &self.target_rgb, self.target_depth.as_ref(), &self.v_image);
+            self.loss_bindings = Some((render_buf.clone(), bindings));
         }
         {
             let mut pass = encoder.begin_compute_pass(&Default::default());
-            loss.encode(&mut pass, &loss_bindings.as_ref().expect("bound").1);
+            self.loss.encode(&mut pass, &self.loss_bindings.as_ref().expect("bound").1);
         }
-        backward.encode(renderer, &mut encoder, &model.scene, &v_image, &model.grads);
+        self.backward.encode(renderer, &mut encoder, &model.scene, &self.v_image, &model.grads);
         {
             let mut pass = encoder.begin_compute_pass(&Default::default());
-            model.reg.encode(&mcmc_kernels, &mut pass);
-            adam.step(&renderer.ctx, &mut pass, &ParamBuffers::of_scene(&model.scene), &model.grad_buffers(), step);
-            let lr_means = adam.cfg.lr.means_at(step, adam.cfg.total_steps, adam.cfg.scene_scale) as f32;
-            model.noise.encode(&q, &mcmc_kernels, &mut pass, step, cfg.mcmc.noise_seed(), cfg.mcmc.noise_scaler(lr_means));
+            model.reg.encode(&self.mcmc_kernels, &mut pass);
+            self.adam.step(&renderer.ctx, &mut pass, &ParamBuffers::of_scene(&model.scene), &model.grad_buffers(), step);
+            let lr_means = self.adam.cfg.lr.means_at(step, self.adam.cfg.total_steps, self.adam.cfg.scene_scale) as f32;
+            let mcmc = &self.cfg.mcmc;
+            model.noise.encode(&q, &self.mcmc_kernels, &mut pass, step, mcmc.noise_seed(), mcmc.noise_scaler(lr_means));
         }
         q.submit([encoder.finish()]);
-
-        if cfg.log_every > 0 && step % cfg.log_every == 0 {
-            // Checked with the log, not every step (a GPU sync): a frame whose intersection
-            // list overflowed rendered without its farthest entries; the buffers grow then.
-            renderer.check_overflow(&model.scene)?;
-            let t = loss.read_terms(&renderer.ctx);
-            curve.push((step, t.total));
-            let gaussians_now = model.scene.num_gaussians as usize;
-            let psnr = step_psnr(renderer, &view.rgb);
-            on_event(FitEvent::Log { step, loss: t.total, l1: t.l1, ssim: t.ssim, depth_l1: t.depth_l1, psnr, gaussians: gaussians_now })?;
-        }
-        if cfg.mcmc.is_refine_step(step, cfg.iters) {
-            gaussians = model.scene.download(&renderer.ctx);
-            let report = refine(&mut gaussians, &cfg.mcmc, step);
-            // Free the old buffers first: near the cap, old and new together would need
-            // twice the parameters and gradients of the 2 GiB heap of some adapters.
-            drop(model);
-            model = Model::new(renderer, &mcmc_kernels, &gaussians, &cfg.mcmc)?;
-            let mut encoder = d.create_command_encoder(&Default::default());
-            adam.resize(&renderer.ctx, &mut encoder, model.scene.num_gaussians)?;
-            renderer.ctx.queue.submit([encoder.finish()]);
-            adam.reset_moments_of(&renderer.ctx, &report.touched);
-        }
-        let next = step + 1;
-        if cfg.checkpoint_every > 0 && next % cfg.checkpoint_every == 0 && next < cfg.iters {
-            let ckpt = Checkpoint {
-                step: next,
-                gaussians: model.scene.download(&renderer.ctx),
-                moments: ParamGroup::ALL.iter().map(|g| adam.read_moments(&renderer.ctx, *g)).collect(),
-                curve: curve.clone(),
-            };
-            on_event(FitEvent::Checkpoint(&ckpt))?;
-        }
-        on_event(FitEvent::Step { step })?;
+        Ok(())
     }
-    let gaussians = model.scene.download(&renderer.ctx);
-    Ok(FitOutcome { gaussians, curve, seconds: started.elapsed().as_secs_f64(), steps_run: cfg.iters.saturating_sub(first_step) })
+
+    /// The step's loss terms and PSNR (GPU syncs, so only every `log_every` steps).
+    fn log(&self, renderer: &mut Renderer, view: &TrainView, step: u32) -> Result<FitEvent<'static>> {
+        // Checked with the log, not every step (a GPU sync): a frame whose intersection
+        // list overflowed rendered without its farthest entries; the buffers grow then.
+        let scene = &self.model.as_ref().expect("a model").scene;
+        renderer.check_overflow(scene)?;
+        let t = self.loss.read_terms(&renderer.ctx);
+        let psnr = step_psnr(renderer, &view.rgb);
+        let gaussians = scene.num_gaussians as usize;
+        Ok(FitEvent::Log { step, loss: t.total, l1: t.l1, ssim: t.ssim, depth_l1: t.depth_l1, psnr, gaussians })
+    }
+
+    /// An MCMC refine step: reads the model back, relocates and grows it on the CPU, uploads
+    /// it again and resets the touched Adam moments.
+    fn refine(&mut self, renderer: &Renderer, step: u32) -> Result<()> {
+        let mut gaussians = self.gaussians(renderer);
+        let report = refine(&mut gaussians, &self.cfg.mcmc, step);
+        // Free the old buffers first: near the cap, old and new together would need twice
+        // the parameters and gradients of the 2 GiB heap of some adapters.
+        self.model = None;
+        let model = self.model.insert(Model::new(renderer, &self.mcmc_kernels, &gaussians, &self.cfg.mcmc)?);
+        let mut encoder = renderer.ctx.device.create_command_encoder(&Default::default());
+        self.adam.resize(&renderer.ctx, &mut encoder, model.scene.num_gaussians)?;
+        renderer.ctx.queue.submit([encoder.finish()]);
+        self.adam.reset_moments_of(&renderer.ctx, &report.touched);
+        Ok(())
+    }
+
+    /// The model as it stands on the GPU (a sync).
+    fn gaussians(&self, renderer: &Renderer) -> Gaussians {
+        self.model.as_ref().expect("a model").scene.download(&renderer.ctx)
+    }
+
+    /// A checkpoint whose next step is `next`.
+    fn checkpoint(&self, renderer: &Renderer, next: u32, curve: &[(u32, f64)]) -> Checkpoint {
+        Checkpoint {
+            step: next,
+            gaussians: self.gaussians(renderer),
+            moments: ParamGroup::ALL.iter().map(|g| self.adam.read_moments(&renderer.ctx, *g)).collect(),
+            curve: curve.to_vec(),
+        }
+    }
 }

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use splat::fit::adam::{AdamConfig, ParamGroup};
 use splat::fit::loss::LossConfig;
 use splat::fit::mcmc::McmcConfig;
-use splat::fit::run::{check_capacity, fit, scene_scale, Checkpoint, FitConfig, FitEvent, TrainView};
+use splat::fit::run::{check_capacity, fit, scene_scale, Checkpoint, FitConfig, FitEvent, FitOutcome, TrainView};
 use splat::gpu::GpuContext;
 use splat::output::write_atomic;
 use splat::render::Renderer;
@@ -26,6 +26,8 @@ use crate::init::{dataset_points, gaussians_from_points, InitConfig};
 pub const DEFAULT_ITERS: u32 = 3_000;
 /// Default Gaussian budget on a CPU.
 pub const DEFAULT_CAP_MAX: usize = 100_000;
+/// Steps between progress-log lines (each reads the loss back, a GPU sync).
+const LOG_EVERY: u32 = 25;
 
 #[derive(Clone, Debug, clap::Args)]
 pub struct Args {
@@ -156,27 +158,15 @@ fn load_checkpoint(out: &Path, key: &RunKey) -> Result<Option<Checkpoint>> {
     Ok(Some(c))
 }
 
+/// The fit's stages: inputs (the views, the start model and the adapter's capacity, all
+/// checked before the output folder exists), the checkpoint of an earlier run, the fit, then
+/// the model and the report.
 pub fn run(args: &Args) -> Result<()> {
     let ds = args.dataset.open()?;
-    let key = RunKey {
-        scene: ds.name.clone(),
-        iters: args.iters,
-        cap_max: args.cap_max,
-        seed: args.seed,
-        sh_degree: args.sh_degree,
-        depth_lambda: args.depth_lambda,
-        init: args.init.clone(),
-        train_views: ds.frames(Split::Train).len(),
-    };
+    let key = run_key(args, &ds);
     let with_depth = registered_depth(&ds) && args.depth_lambda > 0.0;
     let train: Vec<TrainView> = ds.frames(Split::Train).iter().map(|f| train_view(f, with_depth)).collect::<Result<_>>()?;
-    let init = match &args.init {
-        Some(p) => splat::ply::read_ply(p)?,
-        None => {
-            let cfg = InitConfig { max_points: (args.cap_max / 2).max(1), sh_degree: args.sh_degree, seed: args.seed, ..Default::default() };
-            gaussians_from_points(dataset_points(&ds, &cfg)?, &cfg)?
-        }
-    };
+    let init = start_model(args, &ds)?;
     // A cap beyond the adapter fails here, before the output folder exists.
     let mut renderer = Renderer::new(GpuContext::new(args.adapter.as_deref())?);
     check_capacity(&renderer.ctx, args.cap_max.max(init.len()), init.sh_degree)?;
@@ -185,53 +175,97 @@ pub fn run(args: &Args) -> Result<()> {
     if let Some(c) = &resume {
         eprintln!("resuming {} at step {}", args.out.display(), c.step);
     }
+    let cfg = fit_config(args, &train, with_depth);
+    let outcome = fit_with_progress(args, &key, &mut renderer, init, &train, &cfg, resume)?;
+    splat::ply::write_ply(&args.out.join("scene.ply"), &outcome.gaussians)?;
+    write_report(args, &ds, &mut renderer, outcome)
+}
 
+fn run_key(args: &Args, ds: &crate::dataset::Dataset) -> RunKey {
+    RunKey {
+        scene: ds.name.clone(),
+        iters: args.iters,
+        cap_max: args.cap_max,
+        seed: args.seed,
+        sh_degree: args.sh_degree,
+        depth_lambda: args.depth_lambda,
+        init: args.init.clone(),
+        train_views: ds.frames(Split::Train).len(),
+    }
+}
+
+/// `--init`'s Gaussians, or `synth init`'s from the dataset's points (at most half the cap).
+fn start_model(args: &Args, ds: &crate::dataset::Dataset) -> Result<splat::gaussians::Gaussians> {
+    match &args.init {
+        Some(p) => Ok(splat::ply::read_ply(p)?),
+        None => {
+            let cfg = InitConfig { max_points: (args.cap_max / 2).max(1), sh_degree: args.sh_degree, seed: args.seed, ..Default::default() };
+            gaussians_from_points(dataset_points(ds, &cfg)?, &cfg)
+        }
+    }
+}
+
+/// The fit's settings from the flags; the rest at their typed defaults.
+fn fit_config(args: &Args, train: &[TrainView], with_depth: bool) -> FitConfig {
     let cameras: Vec<_> = train.iter().map(|v| v.camera).collect();
-    let cfg = FitConfig {
+    FitConfig {
         iters: args.iters,
         mcmc: McmcConfig { cap_max: args.cap_max, seed: args.seed, ..Default::default() },
         loss: LossConfig { lambda_depth: if with_depth { args.depth_lambda } else { 0.0 }, ..Default::default() },
         adam: AdamConfig { scene_scale: scene_scale(&cameras), total_steps: args.iters, ..Default::default() },
         background: [0.0; 3],
-        log_every: 25,
+        log_every: LOG_EVERY,
         checkpoint_every: args.checkpoint_every,
         seed: args.seed,
-    };
+    }
+}
+
+/// Runs the fit with a progress bar (log lines without a terminal), saving its checkpoints.
+fn fit_with_progress(
+    args: &Args,
+    key: &RunKey,
+    renderer: &mut Renderer,
+    init: splat::gaussians::Gaussians,
+    train: &[TrainView],
+    cfg: &FitConfig,
+    resume: Option<Checkpoint>,
+) -> Result<FitOutcome> {
     let bar = ProgressBar::new(args.iters as u64);
     bar.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} {per_sec} eta {eta} {msg}").expect("template"));
     bar.set_position(resume.as_ref().map_or(0, |c| c.step) as u64);
-    let out_dir = args.out.clone();
     let started = std::time::Instant::now();
-    let outcome = fit(&mut renderer, init, &train, &cfg, resume, |event| {
+    let outcome = fit(renderer, init, train, cfg, resume, |event| {
         match event {
             FitEvent::Log { step, loss, l1, ssim, psnr, gaussians, .. } => {
                 let msg = format!("loss {loss:.4} (L1 {l1:.4}, SSIM {ssim:.3}) PSNR {psnr:.2} dB, {gaussians} Gaussians");
                 if !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
-                    // No progress bar without a terminal: log lines instead.
                     eprintln!("step {step}/{}: {msg} ({:.0} s)", args.iters, started.elapsed().as_secs_f64());
                 }
                 bar.set_message(msg)
             }
-            FitEvent::Checkpoint(c) => save_checkpoint(&out_dir, &key, c)?,
+            FitEvent::Checkpoint(c) => save_checkpoint(&args.out, key, c)?,
             FitEvent::Step { .. } => bar.inc(1),
         }
         Ok(())
     })?;
     bar.finish_and_clear();
-    splat::ply::write_ply(&args.out.join("scene.ply"), &outcome.gaussians)?;
+    Ok(outcome)
+}
 
-    // Held-out evaluation, and the same on training frames: a gap between the two tells
-    // over-fitting (few views of a region) from under-fitting (too few steps).
+/// Scores the fitted model on the test frames (and as many training frames: a gap between
+/// the two tells over-fitting, few views of a region, from under-fitting, too few steps),
+/// writes renders, `report.json` and `curve.png`, and prints the scores.
+fn write_report(args: &Args, ds: &crate::dataset::Dataset, renderer: &mut Renderer, outcome: FitOutcome) -> Result<()> {
     let scene = renderer.upload(&outcome.gaussians)?;
     let renders = args.out.join("renders");
     std::fs::create_dir_all(&renders)?;
-    let registered = registered_depth(&ds);
+    let registered = registered_depth(ds);
     let test: Vec<&Frame> = ds.frames(Split::Test).iter().step_by(args.test_every.max(1)).collect();
-    let test_scores = evaluate(&mut renderer, &scene, &test, registered, Some(&renders))?;
+    let test_scores = evaluate(renderer, &scene, &test, registered, Some(&renders))?;
     let train_frames = ds.frames(Split::Train);
     let train_every = train_frames.len().div_ceil(test.len().max(1)).max(1);
     let train_eval: Vec<&Frame> = train_frames.iter().step_by(train_every).collect();
-    let train_scores = evaluate(&mut renderer, &scene, &train_eval, registered, None)?;
+    let train_scores = evaluate(renderer, &scene, &train_eval, registered, None)?;
     let report = Report {
         scene: ds.name.clone(),
         iters: args.iters,

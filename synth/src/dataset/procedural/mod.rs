@@ -250,119 +250,16 @@ pub fn make_scene_with_progress(
     config.validate()?;
     prepare_out(out)?;
     let scene = Scene::generate(config.seed);
-    let intrinsics = config.intrinsics();
-    let n_seq = config.train_sequences + config.test_sequences;
-    let mut jobs = Vec::new();
-    let mut sequences = Vec::new();
-    for seq in 1..=n_seq {
-        let split = if seq <= config.train_sequences { Split::Train } else { Split::Test };
-        let poses = trajectory::hand_held(
-            &scene.camera_region,
-            config.frames_per_sequence,
-            &config.trajectory,
-            &mut stream_rng(config.seed, STREAM_TRAJECTORY, seq as u64),
-        );
-        let exposure =
-            SequenceExposure::random(&config.sensor, &mut stream_rng(config.seed, STREAM_EXPOSURE, seq as u64));
-        let frames = config.frames_per_sequence;
-        for (i, c2w) in poses.into_iter().enumerate() {
-            let s = if frames > 1 { i as f64 / (frames - 1) as f64 } else { 0.0 };
-            let (name, index) = match config.layout {
-                OutputLayout::SevenScenes => (SevenScenesFrame::name(seq, i as u32), i as u32),
-                OutputLayout::Cambridge => (CambridgeFrame::name(seq, i as u32 + 1), i as u32 + 1),
-            };
-            jobs.push((
-                GeneratedFrame {
-                    name,
-                    split,
-                    sequence: seq,
-                    index,
-                    camera: intrinsics.camera(c2w),
-                    gain: exposure.gain(s),
-                },
-                exposure.white_balance,
-            ));
-        }
-        let name = match config.layout {
-            OutputLayout::SevenScenes => seven_scenes::sequence_dir_name(seq),
-            OutputLayout::Cambridge => format!("seq{seq}"),
-        };
-        sequences.push(SequenceInfo { name, split, frames });
-    }
-
-    // Render, develop and (7-Scenes) write every frame; frames run in parallel, and each one's
-    // bytes depend only on its own inputs.
-    let tracer = raytrace::Tracer::new(&scene);
-    let rendered: Vec<Result<FrameOutput>> = jobs
-        .par_iter()
-        .map(|(frame, wb)| {
-            let view = tracer.render(&frame.camera, config.samples);
-            let noise_index = ((frame.sequence as u64) << 32) | frame.index as u64;
-            let mut rng = stream_rng(config.seed, STREAM_NOISE, noise_index);
-            let rgb = sensor::develop(&view.radiance, &frame.camera, frame.gain, *wb, &config.sensor, &mut rng);
-            let color_png = writer::encode_png_rgb(&rgb)?;
-            let result = match config.layout {
-                OutputLayout::SevenScenes => {
-                    let depth_png =
-                        writer::encode_png_depth(&writer::depth_image(view.width, view.height, &view.depth))?;
-                    let f = SevenScenesFrame {
-                        sequence: frame.sequence,
-                        index: frame.index,
-                        c2w: frame.camera.c2w,
-                        color_png: &color_png,
-                        depth_png: Some(&depth_png),
-                    };
-                    FrameOutput { bytes: f.write(out)?, png: None, points: Vec::new() }
-                }
-                OutputLayout::Cambridge => {
-                    let points =
-                        if frame.split == Split::Train { lift_points(&view, &rgb, &frame.camera) } else { Vec::new() };
-                    FrameOutput { bytes: 0, png: Some(color_png), points }
-                }
-            };
-            on_frame();
-            Ok(result)
-        })
-        .collect();
-    let mut bytes = 0u64;
-    let mut pngs = Vec::new();
-    let mut points = Vec::new();
-    for r in rendered {
-        let r = r?;
-        bytes += r.bytes;
-        pngs.push(r.png);
-        points.extend(r.points);
-    }
-
-    drop(tracer);
-    let frames: Vec<GeneratedFrame> = jobs.into_iter().map(|(f, _)| f).collect();
-    match config.layout {
-        OutputLayout::SevenScenes => {
-            let train: Vec<u32> = (1..=config.train_sequences).collect();
-            let test: Vec<u32> = (config.train_sequences + 1..=n_seq).collect();
-            writer::write_split_files(out, &train, &test)?;
-        }
-        OutputLayout::Cambridge => {
-            let cam_frames: Vec<CambridgeFrame> = frames
-                .iter()
-                .zip(&pngs)
-                .map(|(f, png)| CambridgeFrame {
-                    name: f.name.clone(),
-                    split: f.split,
-                    c2w: f.camera.c2w,
-                    focal: f.camera.fx,
-                    png: png.as_deref().unwrap_or_default(),
-                })
-                .collect();
-            bytes += writer::write_cambridge(out, &cam_frames, &points)?;
-        }
-    }
+    let (jobs, sequences) = plan_frames(config, &scene);
+    let rendered = render_frames(out, config, &scene, &jobs, on_frame)?;
+    let frames: Vec<GeneratedFrame> = jobs.into_iter().map(|j| j.frame).collect();
+    let mut bytes = rendered.bytes + write_layout_files(out, config, &frames, &rendered)?;
     let scene_file = SceneFile {
         format: SCENE_FORMAT.into(),
         version: SCENE_FORMAT_VERSION,
         seed: config.seed,
-        intrinsics,
-        depth_intrinsics: intrinsics,
+        intrinsics: config.intrinsics(),
+        depth_intrinsics: config.intrinsics(),
         depth_unit_m: seven_scenes::DEPTH_UNIT_M,
         world_up: DVec3::Z,
         layout: config.layout,
@@ -375,7 +272,140 @@ pub fn make_scene_with_progress(
     let json = serde_json::to_string_pretty(&scene_file)?;
     writer::write_bytes(&out.join(SCENE_JSON), json.as_bytes())?;
     bytes += json.len() as u64;
-    let written: HashSet<String> = match config.layout {
+    remove_stale(out, config.layout, &written_files(config.layout, &frames))?;
+    Ok(MakeSceneReport { out: out.to_path_buf(), frames, bytes, seconds: started.elapsed().as_secs_f64(), scene: scene_file })
+}
+
+/// One frame to render: where and how it is taken.
+struct FrameJob {
+    frame: GeneratedFrame,
+    /// The white balance of its sequence.
+    white_balance: [f64; 3],
+}
+
+/// Every frame of every sequence (a hand-held trajectory and an exposure drawn per sequence),
+/// and the sequences as `scene.json` lists them.
+fn plan_frames(config: &MakeSceneConfig, scene: &Scene) -> (Vec<FrameJob>, Vec<SequenceInfo>) {
+    let intrinsics = config.intrinsics();
+    let mut jobs = Vec::new();
+    let mut sequences = Vec::new();
+    for seq in 1..=config.train_sequences + config.test_sequences {
+        let split = if seq <= config.train_sequences { Split::Train } else { Split::Test };
+        let poses = trajectory::hand_held(
+            &scene.camera_region,
+            config.frames_per_sequence,
+            &config.trajectory,
+            &mut stream_rng(config.seed, STREAM_TRAJECTORY, seq as u64),
+        );
+        let exposure = SequenceExposure::random(&config.sensor, &mut stream_rng(config.seed, STREAM_EXPOSURE, seq as u64));
+        let frames = config.frames_per_sequence;
+        for (i, c2w) in poses.into_iter().enumerate() {
+            let s = if frames > 1 { i as f64 / (frames - 1) as f64 } else { 0.0 };
+            let (name, index) = match config.layout {
+                OutputLayout::SevenScenes => (SevenScenesFrame::name(seq, i as u32), i as u32),
+                OutputLayout::Cambridge => (CambridgeFrame::name(seq, i as u32 + 1), i as u32 + 1),
+            };
+            let frame = GeneratedFrame { name, split, sequence: seq, index, camera: intrinsics.camera(c2w), gain: exposure.gain(s) };
+            jobs.push(FrameJob { frame, white_balance: exposure.white_balance });
+        }
+        let name = match config.layout {
+            OutputLayout::SevenScenes => seven_scenes::sequence_dir_name(seq),
+            OutputLayout::Cambridge => format!("seq{seq}"),
+        };
+        sequences.push(SequenceInfo { name, split, frames });
+    }
+    (jobs, sequences)
+}
+
+/// What the frames gave: bytes written so far, and what the Cambridge writer needs.
+struct RenderedFrames {
+    bytes: u64,
+    /// Each frame's colour PNG (Cambridge layout; `None` for 7-Scenes, written already).
+    pngs: Vec<Option<Vec<u8>>>,
+    /// NVM points lifted from the training frames (Cambridge layout).
+    points: Vec<ScenePoint>,
+}
+
+/// Renders, develops and (7-Scenes) writes every frame. Frames run in parallel, and each
+/// one's bytes depend only on its own inputs.
+fn render_frames(out: &Path, config: &MakeSceneConfig, scene: &Scene, jobs: &[FrameJob], on_frame: &(dyn Fn() + Sync)) -> Result<RenderedFrames> {
+    let tracer = raytrace::Tracer::new(scene);
+    let rendered: Vec<Result<FrameOutput>> = jobs
+        .par_iter()
+        .map(|job| {
+            let result = render_frame(out, config, &tracer, job);
+            on_frame();
+            result
+        })
+        .collect();
+    let mut all = RenderedFrames { bytes: 0, pngs: Vec::new(), points: Vec::new() };
+    for r in rendered {
+        let r = r?;
+        all.bytes += r.bytes;
+        all.pngs.push(r.png);
+        all.points.extend(r.points);
+    }
+    Ok(all)
+}
+
+/// One frame: traced, developed by the sensor model, encoded; written at once in the 7-Scenes
+/// layout, kept for the writer in the Cambridge one.
+fn render_frame(out: &Path, config: &MakeSceneConfig, tracer: &raytrace::Tracer, job: &FrameJob) -> Result<FrameOutput> {
+    let frame = &job.frame;
+    let view = tracer.render(&frame.camera, config.samples);
+    let noise_index = ((frame.sequence as u64) << 32) | frame.index as u64;
+    let mut rng = stream_rng(config.seed, STREAM_NOISE, noise_index);
+    let rgb = sensor::develop(&view.radiance, &frame.camera, frame.gain, job.white_balance, &config.sensor, &mut rng);
+    let color_png = writer::encode_png_rgb(&rgb)?;
+    Ok(match config.layout {
+        OutputLayout::SevenScenes => {
+            let depth_png = writer::encode_png_depth(&writer::depth_image(view.width, view.height, &view.depth))?;
+            let f = SevenScenesFrame {
+                sequence: frame.sequence,
+                index: frame.index,
+                c2w: frame.camera.c2w,
+                color_png: &color_png,
+                depth_png: Some(&depth_png),
+            };
+            FrameOutput { bytes: f.write(out)?, png: None, points: Vec::new() }
+        }
+        OutputLayout::Cambridge => {
+            let points = if frame.split == Split::Train { lift_points(&view, &rgb, &frame.camera) } else { Vec::new() };
+            FrameOutput { bytes: 0, png: Some(color_png), points }
+        }
+    })
+}
+
+/// The layout's own files: the split lists (7-Scenes), or the images, pose lists and NVM
+/// reconstruction (Cambridge). Returns the bytes written.
+fn write_layout_files(out: &Path, config: &MakeSceneConfig, frames: &[GeneratedFrame], rendered: &RenderedFrames) -> Result<u64> {
+    match config.layout {
+        OutputLayout::SevenScenes => {
+            let train: Vec<u32> = (1..=config.train_sequences).collect();
+            let test: Vec<u32> = (config.train_sequences + 1..=config.train_sequences + config.test_sequences).collect();
+            writer::write_split_files(out, &train, &test)?;
+            Ok(0)
+        }
+        OutputLayout::Cambridge => {
+            let cam_frames: Vec<CambridgeFrame> = frames
+                .iter()
+                .zip(&rendered.pngs)
+                .map(|(f, png)| CambridgeFrame {
+                    name: f.name.clone(),
+                    split: f.split,
+                    c2w: f.camera.c2w,
+                    focal: f.camera.fx,
+                    png: png.as_deref().unwrap_or_default(),
+                })
+                .collect();
+            writer::write_cambridge(out, &cam_frames, &rendered.points)
+        }
+    }
+}
+
+/// The frame files this run wrote (relative names), so that an earlier run's others go.
+fn written_files(layout: OutputLayout, frames: &[GeneratedFrame]) -> HashSet<String> {
+    match layout {
         OutputLayout::SevenScenes => frames
             .iter()
             .flat_map(|f| {
@@ -384,15 +414,7 @@ pub fn make_scene_with_progress(
             })
             .collect(),
         OutputLayout::Cambridge => frames.iter().map(|f| f.name.clone()).collect(),
-    };
-    remove_stale(out, config.layout, &written)?;
-    Ok(MakeSceneReport {
-        out: out.to_path_buf(),
-        frames,
-        bytes,
-        seconds: started.elapsed().as_secs_f64(),
-        scene: scene_file,
-    })
+    }
 }
 
 /// Creates `out`, or checks that a non-empty `out` holds a procedural scene.
