@@ -179,6 +179,11 @@ pub fn table(report: &BenchReport) -> String {
     s
 }
 
+/// The stages [`train_step_on`] times: forward, loss, backward (rasterize_bwd, project_bwd,
+/// sh_bwd), the MCMC opacity/scale regularisation gradients, Adam over every parameter, the
+/// MCMC position noise.
+pub const TRAIN_STAGES: [&str; 6] = ["forward", "loss", "backward", "reg", "adam", "noise"];
+
 /// One training iteration's stages, timed (each submitted and waited for alone).
 #[derive(Clone, Debug, Serialize)]
 pub struct TrainStepResult {
@@ -187,8 +192,7 @@ pub struct TrainStepResult {
     pub gaussians: usize,
     /// Tile-Gaussian intersections of the view.
     pub intersections: u32,
-    /// Median ms per stage: forward, loss, backward (rasterize_bwd, project_bwd, sh_bwd),
-    /// reg + Adam + noise.
+    /// Median ms per stage ([`TRAIN_STAGES`]).
     pub stage_ms: Vec<(String, f64)>,
     pub total_ms: f64,
 }
@@ -224,8 +228,7 @@ pub fn train_step_on(renderer: &mut Renderer, g: &crate::gaussians::Gaussians, c
     let target = buffers::storage(&d, "target", (width * height * 3) as u64 * 4);
     let v_image = buffers::storage(&d, "v_image", (width * height * 5) as u64 * 4);
     let intersections = renderer.render_profiled(&scene, &cam, &RenderOptions::default())?.1.intersections;
-    let names = ["forward", "loss", "backward", "reg+adam+noise"];
-    let mut times: Vec<Vec<f64>> = vec![Vec::new(); names.len()];
+    let mut times: Vec<Vec<f64>> = vec![Vec::new(); TRAIN_STAGES.len()];
     let timed = |f: &mut dyn FnMut(&mut wgpu::CommandEncoder)| {
         let mut enc = d.create_command_encoder(&Default::default());
         f(&mut enc);
@@ -235,7 +238,7 @@ pub fn train_step_on(renderer: &mut Renderer, g: &crate::gaussians::Gaussians, c
         start.elapsed().as_secs_f64() * 1e3
     };
     for it in 0..=frames {
-        let mut t = [0.0f64; 4];
+        let mut t = [0.0f64; TRAIN_STAGES.len()];
         {
             let mut enc = d.create_command_encoder(&Default::default());
             renderer.encode_forward(&mut enc, &scene, &cam, &RenderOptions::default())?;
@@ -254,8 +257,14 @@ pub fn train_step_on(renderer: &mut Renderer, g: &crate::gaussians::Gaussians, c
         t[3] = timed(&mut |enc| {
             let mut pass = enc.begin_compute_pass(&Default::default());
             reg.encode(&mk, &mut pass);
+        });
+        t[4] = timed(&mut |enc| {
+            let mut pass = enc.begin_compute_pass(&Default::default());
             let gb = ParamBuffers { means: &grads.means, log_scales: &grads.log_scales, quats: &grads.quats, opacity_logits: &grads.opacity_logits, sh_dc: &grads.sh_dc, sh_rest: grads.sh_rest.each_ref() };
             adam.step(&renderer.ctx, &mut pass, &ParamBuffers::of_scene(&scene), &gb, it as u32);
+        });
+        t[5] = timed(&mut |enc| {
+            let mut pass = enc.begin_compute_pass(&Default::default());
             noise.encode(&q, &mk, &mut pass, it as u32, 0, 1e-6);
         });
         if it > 0 {
@@ -264,7 +273,7 @@ pub fn train_step_on(renderer: &mut Renderer, g: &crate::gaussians::Gaussians, c
             }
         }
     }
-    let stage_ms: Vec<(String, f64)> = names.iter().zip(times).map(|(n, v)| (n.to_string(), median(v))).collect();
+    let stage_ms: Vec<(String, f64)> = TRAIN_STAGES.iter().zip(times).map(|(n, v)| (n.to_string(), median(v))).collect();
     let total_ms = stage_ms.iter().map(|s| s.1).sum();
     Ok(TrainStepResult { width, height, gaussians: n, intersections, stage_ms, total_ms })
 }

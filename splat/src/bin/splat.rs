@@ -112,7 +112,9 @@ fn run(cli: Cli) -> Result<()> {
         Command::BenchTrain { counts, size, ply, camera, frames, json } => {
             let mut renderer = Renderer::new(GpuContext::new(cli.adapter.as_deref())?);
             let mut results = Vec::new();
-            println!("adapter: {}\n\n| size | Gaussians | isects | forward | loss | backward | reg+adam+noise | total ms |\n|---|---|---|---|---|---|---|---|", renderer.ctx.describe());
+            let stages = splat::bench::TRAIN_STAGES;
+            println!("adapter: {}\n", renderer.ctx.describe());
+            println!("| size | Gaussians | isects | {} | total ms |\n|---|---|---|{}---|", stages.join(" | "), "---|".repeat(stages.len()));
             let mut row = |r: splat::bench::TrainStepResult| {
                 let ms: Vec<String> = r.stage_ms.iter().map(|(_, v)| format!("{v:.1}")).collect();
                 println!("| {}x{} | {} | {} | {} | {:.1} |", r.width, r.height, r.gaussians, r.intersections, ms.join(" | "), r.total_ms);
