@@ -34,20 +34,25 @@ fn view(g: &splat::gaussians::Gaussians, cam: Camera, name: String) -> TrainView
     TrainView { name, camera: cam, rgb: out.rgb, depth: Some(out.depth) }
 }
 
-#[test]
-fn fitting_recovers_a_known_scene_and_runs_refine_and_checkpoints() {
-    let centre = camera_at(0.0);
+/// `n` degree-1 Gaussians 2-3 m in front of `cam`, all in view, none extreme.
+fn visible_scene(n: usize, seed: u64, cam: &Camera) -> splat::gaussians::Gaussians {
     let cfg = RandomSceneConfig {
-        num_gaussians: 300,
+        num_gaussians: n,
         sh_degree: 1,
-        seed: 21,
+        seed,
         depth_range: (2.0, 3.0),
         log_scale_range: (-3.0, -2.2),
         behind_share: 0.0,
         offscreen_share: 0.0,
         extreme_share: 0.0,
     };
-    let truth = random_scene(&cfg, &centre);
+    random_scene(&cfg, cam)
+}
+
+#[test]
+fn fitting_recovers_a_known_scene_and_runs_refine_and_checkpoints() {
+    let centre = camera_at(0.0);
+    let truth = visible_scene(300, 21, &centre);
     let views: Vec<TrainView> = (0..12).map(|k| view(&truth, camera_at(-0.5 + k as f64 / 11.0), format!("train-{k}"))).collect();
     let held_out = view(&truth, camera_at(0.23), "test".into());
 
@@ -164,17 +169,7 @@ fn max_param_diff(a: &splat::gaussians::Gaussians, b: &splat::gaussians::Gaussia
 #[test]
 fn a_fit_resumed_from_its_checkpoint_takes_the_uninterrupted_fits_next_step() {
     let centre = camera_at(0.0);
-    let cfg = RandomSceneConfig {
-        num_gaussians: 200,
-        sh_degree: 1,
-        seed: 4,
-        depth_range: (2.0, 3.0),
-        log_scale_range: (-3.0, -2.2),
-        behind_share: 0.0,
-        offscreen_share: 0.0,
-        extreme_share: 0.0,
-    };
-    let truth = random_scene(&cfg, &centre);
+    let truth = visible_scene(200, 4, &centre);
     let views: Vec<TrainView> = (0..6).map(|k| view(&truth, camera_at(-0.4 + k as f64 / 7.5), format!("train-{k}"))).collect();
     let mut init = truth.clone();
     init.sh_dc.iter_mut().for_each(|c| *c = [rgb_to_sh_dc(0.5); 3]);
