@@ -14,9 +14,9 @@ use trainer::{data, eval, solver, train};
 /// Frames per forward pass.
 const BATCH: usize = 16;
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    v[v.len() / 2]
+/// The median as `trainer eval` and `synth compare` report it.
+fn median(v: Vec<f64>) -> f64 {
+    synth::poses::median(&v)
 }
 
 fn main() -> anyhow::Result<()> {
