@@ -80,11 +80,11 @@ pub fn twist_gradient(g: &[[f32; 4]; 3], w2c: &DMat4) -> [f64; 6] {
         let d_rot = skew * rot;
         let d_t = omega.cross(t);
         let mut s = 0.0;
-        for r in 0..3 {
-            for c in 0..3 {
-                s += g[r][c] as f64 * d_rot.col(c)[r];
+        for (r, row) in g.iter().enumerate().take(3) {
+            for (c, v) in row[..3].iter().enumerate() {
+                s += *v as f64 * d_rot.col(c)[r];
             }
-            s += g[r][3] as f64 * d_t[r];
+            s += row[3] as f64 * d_t[r];
         }
         *o = s;
     }

@@ -99,6 +99,8 @@ fn orthonormal(m: &DMat4) -> DMat4 {
     DMat4::from_rotation_translation(q, m.w_axis.truncate())
 }
 
+// Row operations read one row while writing another: indices are the clear way to write them.
+#[allow(clippy::needless_range_loop)]
 fn solve6(a: &[[f64; 6]; 6], b: &[f64; 6]) -> Option<[f64; 6]> {
     // Gaussian elimination with partial pivoting.
     let mut m = [[0.0f64; 7]; 6];

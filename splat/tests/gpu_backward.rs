@@ -208,11 +208,11 @@ fn the_pose_gradient_matches_finite_differences_of_a_twist() {
         let d_rot = skew(omega) * rot;
         let d_t = omega.cross(t) + nu;
         let mut analytic = 0.0;
-        for r in 0..3 {
-            for c in 0..3 {
-                analytic += vw[r][c] as f64 * d_rot.col(c)[r];
+        for (r, row) in vw.iter().enumerate().take(3) {
+            for (c, v) in row[..3].iter().enumerate() {
+                analytic += *v as f64 * d_rot.col(c)[r];
             }
-            analytic += vw[r][3] as f64 * d_t[r];
+            analytic += row[3] as f64 * d_t[r];
         }
         let at = |s: f64| {
             let delta = DMat4::from_rotation_translation(glam::DQuat::from_scaled_axis(omega * s), nu * s);

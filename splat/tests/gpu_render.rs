@@ -248,8 +248,8 @@ fn intermediate_stages_match_their_cpu_twins() {
                 }
                 let dir = (DVec3::from(g.means[i].map(|v| v as f64)) - cam.centre()).normalize();
                 let colour = reference::eval_sh(g.sh_degree, g.sh_dc[i], g.sh_rest_of(i), dir.to_array());
-                for c in 0..3 {
-                    assert!((dbg.colors[i][c] as f64 - colour[c]).abs() < 1e-5, "colour of {i}");
+                for (got, want) in dbg.colors[i].iter().zip(colour) {
+                    assert!((*got as f64 - want).abs() < 1e-5, "colour of {i}");
                 }
             }
         }

@@ -86,7 +86,7 @@ fn check_outputs(run: &Path) {
     // Gaussians: both PLYs load and hold finite parameters.
     for ply in ["init.ply", "fit/scene.ply"] {
         let g = splat::ply::read_ply(&run.join(ply)).unwrap_or_else(|e| panic!("{ply}: {e}"));
-        assert!(g.len() > 0 && g.means.iter().flatten().all(|m| m.is_finite()), "{ply}");
+        assert!(!g.is_empty() && g.means.iter().flatten().all(|m| m.is_finite()), "{ply}");
     }
     // The fit's report: held-out scores, its loss curve as JSON and PNG.
     let report = json(&run.join("fit/report.json"));

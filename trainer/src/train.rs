@@ -507,7 +507,7 @@ fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<
         last_terms = logged;
         bar.set_message(format!("epoch {} loss {value:.4} p={p}", epoch + 1));
         bar.inc(1);
-        if bar.is_hidden() && state.meta.step % LOG_EVERY_STEPS == 0 {
+        if bar.is_hidden() && state.meta.step.is_multiple_of(LOG_EVERY_STEPS) {
             eprintln!("step {}/{total_steps}: loss {value:.4} (p = {p}, lr {lr:.2e}, grl {lambda:.2})", state.meta.step);
         }
     }

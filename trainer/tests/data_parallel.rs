@@ -34,12 +34,12 @@ fn two_shards_give_the_whole_batch_gradient() {
     // A first step sets the adaptive loss weights (from its whole batch), so both runs below
     // weigh the terms the same way.
     let mut s0 = state(config.init(&device), &config, norm, AdaptiveWeights::default());
-    train::optimisation_step(&mut s0, &refs, 4, &[device.clone()], 1e-3, &ctx).unwrap();
+    train::optimisation_step(&mut s0, &refs, 4, std::slice::from_ref(&device), 1e-3, &ctx).unwrap();
     let before = flatten(&s0.net);
 
     let lr = 1.0;
     let mut one = state(s0.net.clone(), &config, norm, s0.meta.weights.clone());
-    let (loss_one, _) = train::optimisation_step(&mut one, &refs, 4, &[device.clone()], lr, &ctx).unwrap();
+    let (loss_one, _) = train::optimisation_step(&mut one, &refs, 4, std::slice::from_ref(&device), lr, &ctx).unwrap();
     let mut two = state(s0.net.clone(), &config, norm, s0.meta.weights.clone());
     let (loss_two, _) = train::optimisation_step(&mut two, &refs, 4, &[device.clone(), device.clone()], lr, &ctx).unwrap();
 
@@ -55,7 +55,7 @@ fn two_shards_give_the_whole_batch_gradient() {
     // And the shards did split the batch: one shard alone gives a different gradient.
     let mut half = state(s0.net.clone(), &config, norm, s0.meta.weights.clone());
     let half_refs = [refs[0], refs[1], refs[4], refs[5]];
-    train::optimisation_step(&mut half, &half_refs, 2, &[device.clone()], lr, &ctx).unwrap();
+    train::optimisation_step(&mut half, &half_refs, 2, std::slice::from_ref(&device), lr, &ctx).unwrap();
     let grad_h: Vec<f32> = flatten(&half.net).iter().zip(&before).map(|(x, y)| y - x).collect();
     let differs = grad_a.iter().zip(&grad_h).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
     eprintln!("gradient: largest {scale:e}, two shards vs one differ by {worst:e}, half the batch by {differs:e}");

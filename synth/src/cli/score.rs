@@ -207,9 +207,9 @@ mod tests {
         let render = vec![0.5f32; 300];
         let truth = image(100);
         let fixed = color_corrected(&render, &truth);
-        for c in 0..3 {
+        for (c, got) in fixed.iter().enumerate().take(3) {
             let mean = truth.iter().skip(c).step_by(3).sum::<f32>() / 100.0;
-            assert!((fixed[c] - mean).abs() < 1e-3, "channel {c}: {} vs {mean}", fixed[c]);
+            assert!((got - mean).abs() < 1e-3, "channel {c}: {got} vs {mean}");
         }
     }
 }

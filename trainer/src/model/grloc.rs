@@ -123,7 +123,7 @@ impl NetConfig {
     pub fn new(variant: Variant, backbone_name: &str, grid: usize, width: usize, height: usize) -> Result<Self, String> {
         let backbone = BackboneConfig::parse(backbone_name)?;
         let m = backbone.input_multiple();
-        if width % m != 0 || height % m != 0 || width == 0 || height == 0 {
+        if !width.is_multiple_of(m) || !height.is_multiple_of(m) || width == 0 || height == 0 {
             return Err(format!("image size {width}x{height} cannot be taken by backbone {backbone_name}: both sides must be non-zero multiples of {m}"));
         }
         if grid == 0 {

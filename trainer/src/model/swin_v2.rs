@@ -25,7 +25,7 @@ const CPB_HIDDEN: usize = 512;
 /// Upper bound of the attention temperature `exp(logit_scale)` (timm: log(1 / 0.01)).
 const LOGIT_SCALE_MAX: f32 = 4.605_170_2; // ln(100)
 /// Initial `logit_scale` (timm: log(10)).
-const LOGIT_SCALE_INIT: f32 = 2.302_585; // ln(10)
+const LOGIT_SCALE_INIT: f32 = std::f32::consts::LN_10;
 /// Relative coordinates are scaled to +-8 before the log (timm `relative_coords_table`).
 const CPB_COORD_RANGE: f64 = 8.0;
 /// Bias = 16 sigmoid(cpb) (timm).

@@ -99,10 +99,9 @@ impl Vit {
         let mut stages = Vec::with_capacity(VIT_TAPS);
         for (i, block) in self.blocks.iter().enumerate() {
             x = block.forward(x);
-            if (i + 1) % every == 0 || i + 1 == self.blocks.len() {
-                if stages.len() < VIT_TAPS {
-                    stages.push(x.clone().swap_dims(1, 2).reshape([b, c, h, w]));
-                }
+            let tap = (i + 1).is_multiple_of(every) || i + 1 == self.blocks.len();
+            if tap && stages.len() < VIT_TAPS {
+                stages.push(x.clone().swap_dims(1, 2).reshape([b, c, h, w]));
             }
         }
         while stages.len() < VIT_TAPS {

@@ -54,8 +54,11 @@ pub fn timm_name(path: &str) -> String {
         .join(".")
 }
 
-/// Host copies of a safetensors file's tensors: name -> (shape, f32 values).
-pub fn read_safetensors(path: &Path) -> Result<HashMap<String, (Vec<usize>, Vec<f32>)>, WeightsError> {
+/// Host copies of tensors: name -> (shape, f32 values).
+pub type HostTensors = HashMap<String, (Vec<usize>, Vec<f32>)>;
+
+/// Host copies of a safetensors file's tensors.
+pub fn read_safetensors(path: &Path) -> Result<HostTensors, WeightsError> {
     let file = path.display().to_string();
     let bytes = std::fs::read(path).map_err(|source| WeightsError::Io { file: file.clone(), source })?;
     let st = SafeTensors::deserialize(&bytes).map_err(|e| WeightsError::Format { file: file.clone(), reason: e.to_string() })?;
