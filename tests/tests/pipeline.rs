@@ -107,6 +107,7 @@ fn check_outputs(run: &Path) {
     png(&run.join("grloc/curve.png"));
     let net = read_poses(&run.join("grloc/poses.json")).unwrap();
     let refined = read_poses(&run.join("grloc/refined.json")).unwrap();
+    assert!(!run.join("grloc/refined.progress.jsonl").exists(), "a finished refine removes its journal");
     let expected = test_frames.div_ceil(3);
     for (name, p) in [("poses.json", &net), ("refined.json", &refined)] {
         let e = p.errors();
