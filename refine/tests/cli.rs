@@ -199,6 +199,7 @@ fn bad_inputs_are_named_exit_non_zero_and_write_nothing() {
     let o = refine(&f.dir, &["--init", "good.json", "--splat", "missing.ply", "--scene", "room", "--data-root", ".", "--out", "out-ply.json"]);
     let log = text(&o);
     assert!(!o.status.success() && log.contains("missing.ply"), "{log}");
+    assert_eq!(log.matches("No such file").count(), 1, "the cause is said once: {log}");
     assert!(!f.dir.join("out-ply.json").exists());
     // An existing output is left intact when the run fails.
     std::fs::write(f.dir.join("keep.json"), "old").unwrap();

@@ -8,6 +8,7 @@ pub mod backward;
 pub mod bench;
 pub mod camera;
 pub mod constants;
+pub mod errors;
 pub mod fit;
 pub mod gaussians;
 pub mod gpu;

@@ -9,7 +9,7 @@ fn main() -> ExitCode {
     match refine::cli::run(&args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", splat::errors::one_line(&e));
             ExitCode::FAILURE
         }
     }

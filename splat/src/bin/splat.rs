@@ -93,7 +93,7 @@ struct BenchArgs {
 fn main() {
     let cli = Cli::parse();
     if let Err(e) = run(cli) {
-        eprintln!("error: {e:#}");
+        eprintln!("error: {}", splat::errors::one_line(&e));
         std::process::exit(1);
     }
 }

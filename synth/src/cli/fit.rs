@@ -75,9 +75,10 @@ struct RunKey {
     seed: u64,
     sh_degree: u32,
     depth_lambda: f32,
-    /// `--init`, and how many training views the dataset options selected (a changed stride
-    /// is another run too).
-    init: Option<PathBuf>,
+    /// sha256 of `--init`'s PLY (its content, not its path: a PLY rewritten in place is
+    /// another start), and how many training views the dataset options selected (a changed
+    /// stride is another run too).
+    init_sha256: Option<String>,
     train_views: usize,
 }
 
@@ -163,10 +164,11 @@ fn load_checkpoint(out: &Path, key: &RunKey) -> Result<Option<Checkpoint>> {
 /// the model and the report.
 pub fn run(args: &Args) -> Result<()> {
     let ds = args.dataset.open()?;
-    let key = run_key(args, &ds);
     let with_depth = registered_depth(&ds) && args.depth_lambda > 0.0;
     let train: Vec<TrainView> = ds.frames(Split::Train).iter().map(|f| train_view(f, with_depth)).collect::<Result<_>>()?;
     let init = start_model(args, &ds)?;
+    // After the start model: a missing or corrupt --init fails there, with the PLY reader's error.
+    let key = run_key(args, &ds)?;
     // A cap beyond the adapter fails here, before the output folder exists.
     let mut renderer = Renderer::new(GpuContext::new(args.adapter.as_deref())?);
     check_capacity(&renderer.ctx, args.cap_max.max(init.len()), init.sh_degree)?;
@@ -181,17 +183,18 @@ pub fn run(args: &Args) -> Result<()> {
     write_report(args, &ds, &mut renderer, outcome)
 }
 
-fn run_key(args: &Args, ds: &crate::dataset::Dataset) -> RunKey {
-    RunKey {
+fn run_key(args: &Args, ds: &crate::dataset::Dataset) -> Result<RunKey> {
+    let init_sha256 = args.init.as_deref().map(crate::shard::sha256_file).transpose()?;
+    Ok(RunKey {
         scene: ds.name.clone(),
         iters: args.iters,
         cap_max: args.cap_max,
         seed: args.seed,
         sh_degree: args.sh_degree,
         depth_lambda: args.depth_lambda,
-        init: args.init.clone(),
+        init_sha256,
         train_views: ds.frames(Split::Train).len(),
-    }
+    })
 }
 
 /// `--init`'s Gaussians, or `synth init`'s from the dataset's points (at most half the cap).
@@ -296,7 +299,7 @@ mod tests {
     use splat::random_scene::{default_camera, random_scene, RandomSceneConfig};
 
     fn key(depth_lambda: f32) -> RunKey {
-        RunKey { scene: "room".into(), iters: 40, cap_max: 64, seed: 7, sh_degree: 1, depth_lambda, init: None, train_views: 10 }
+        RunKey { scene: "room".into(), iters: 40, cap_max: 64, seed: 7, sh_degree: 1, depth_lambda, init_sha256: None, train_views: 10 }
     }
 
     /// A checkpoint is resumed by the run that wrote it, and only by it: a changed loss weight
@@ -323,6 +326,8 @@ mod tests {
         assert!(load_checkpoint(&out, &key(1.0)).unwrap().is_none(), "another depth weight must start afresh");
         let strided = RunKey { train_views: 5, ..key(0.5) };
         assert!(load_checkpoint(&out, &strided).unwrap().is_none(), "other training views must start afresh");
+        let other_init = RunKey { init_sha256: Some("ab12".into()), ..key(0.5) };
+        assert!(load_checkpoint(&out, &other_init).unwrap().is_none(), "another start model must start afresh");
         std::fs::remove_dir_all(&out).unwrap();
     }
 }
