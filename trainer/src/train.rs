@@ -382,7 +382,9 @@ fn resume_or_init(args: &FitArgs, net_config: &NetConfig, norm: SceneNorm, devic
     let dir = checkpoint_dir(&args.out)?;
     let key = run_key(args);
     if let Some(dir) = dir {
-        let meta = read_meta(&dir)?;
+        let Some(meta) = read_meta_of_this_version(&dir)? else {
+            return fresh_state(args, net_config, norm, device);
+        };
         if meta.run_key == key && meta.net == *net_config {
             let net = load_model(&dir, &meta.net, device)?;
             let optim = optimizer(args).load(dir.join(OPTIM_FILE)).map_err(|e| anyhow::anyhow!("{}: {e}", dir.join(OPTIM_FILE).display()))?;
@@ -395,12 +397,34 @@ fn resume_or_init(args: &FitArgs, net_config: &NetConfig, norm: SceneNorm, devic
         }
         eprintln!("{}: checkpoint of a different run (settings changed): starting afresh", dir.display());
     }
+    fresh_state(args, net_config, norm, device)
+}
+
+/// The checkpoint's metadata, or `None` (with a message) when it is JSON of another shape: a
+/// checkpoint of another version of this program, which a resume replaces. Not JSON: an error.
+fn read_meta_of_this_version(dir: &Path) -> Result<Option<CheckpointMeta>> {
+    match read_meta(dir) {
+        Ok(meta) => Ok(Some(meta)),
+        Err(e) => {
+            let text = std::fs::read_to_string(dir.join(CHECKPOINT_JSON)).unwrap_or_default();
+            if serde_json::from_str::<serde_json::Value>(&text).is_ok() {
+                eprintln!("{}: written by another version ({}); starting afresh", dir.display(), splat::errors::one_line(&e));
+                Ok(None)
+            } else {
+                Err(e)
+            }
+        }
+    }
+}
+
+/// A new network (from `--pretrained` where given) and optimizer.
+fn fresh_state(args: &FitArgs, net_config: &NetConfig, norm: SceneNorm, device: &Device) -> Result<State> {
     device.seed(args.seed);
     let mut net = net_config.init(device);
     if let Some(file) = &args.pretrained {
         net = load_pretrained(net, file)?;
     }
-    Ok(State::new(net, optimizer(args), net_config, norm, key).with_ema(args.ema_decay))
+    Ok(State::new(net, optimizer(args), net_config, norm, run_key(args)).with_ema(args.ema_decay))
 }
 
 /// Loads timm weights into every branch's Swin backbone.

@@ -107,6 +107,17 @@ fn fit_resumes_and_eval_writes_errors_that_agree_with_its_poses() {
     let raw = synth::poses::read_poses(&raw).unwrap();
     assert_eq!(raw.poses.len(), file.poses.len());
     assert!(raw.poses.iter().zip(&file.poses).any(|(a, b)| (a.c2w.w_axis - b.c2w.w_axis).length() > 1e-6), "raw and averaged weights gave the same poses");
+    // A checkpoint of another version's shape is replaced by a fresh run; one that is not JSON
+    // is an error that names it.
+    let json = out.join("checkpoint/checkpoint.json");
+    std::fs::write(&json, r#"{"format": "an older one"}"#).unwrap();
+    let r = trainer(&fit_args);
+    let log = String::from_utf8_lossy(&r.stderr);
+    assert!(r.status.success() && log.contains("written by another version") && log.contains("epoch   2/2"), "{log}");
+    std::fs::write(&json, "{\"epochs").unwrap();
+    let r = trainer(&fit_args);
+    let log = String::from_utf8_lossy(&r.stderr);
+    assert!(!r.status.success() && log.contains("checkpoint.json") && log.contains("not a trainer checkpoint"), "{log}");
     std::fs::remove_dir_all(&dir).ok();
 }
 

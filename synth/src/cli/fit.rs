@@ -139,7 +139,15 @@ fn load_checkpoint(out: &Path, key: &RunKey) -> Result<Option<Checkpoint>> {
         return Ok(None);
     }
     let text = std::fs::read_to_string(&state).with_context(|| format!("reading {}", state.display()))?;
-    let file: CheckpointFile = serde_json::from_str(&text).with_context(|| format!("{}: not a checkpoint", state.display()))?;
+    let file: CheckpointFile = match serde_json::from_str(&text) {
+        Ok(file) => file,
+        // JSON of another shape: a checkpoint of another version of this program.
+        Err(e) if serde_json::from_str::<serde_json::Value>(&text).is_ok() => {
+            eprintln!("{}: written by another version ({e}); starting afresh", state.display());
+            return Ok(None);
+        }
+        Err(e) => return Err(e).with_context(|| format!("{}: not a checkpoint", state.display())),
+    };
     if &file.key != key {
         eprintln!("{}: from another run ({:?}); starting afresh", state.display(), file.key);
         return Ok(None);
@@ -328,6 +336,13 @@ mod tests {
         assert!(load_checkpoint(&out, &strided).unwrap().is_none(), "other training views must start afresh");
         let other_init = RunKey { init_sha256: Some("ab12".into()), ..key(0.5) };
         assert!(load_checkpoint(&out, &other_init).unwrap().is_none(), "another start model must start afresh");
+        // A state.json of another version's shape starts afresh; one that is not JSON is an error.
+        let state = checkpoint_dir(&out).join("state.json");
+        std::fs::write(&state, r#"{"key": {"scene": "room", "init": null}, "state": {}}"#).unwrap();
+        assert!(load_checkpoint(&out, &key(0.5)).unwrap().is_none());
+        std::fs::write(&state, "{\"key\": ").unwrap();
+        let err = load_checkpoint(&out, &key(0.5)).unwrap_err().to_string();
+        assert!(err.contains("state.json") && err.contains("not a checkpoint"), "{err}");
         std::fs::remove_dir_all(&out).unwrap();
     }
 }
