@@ -17,10 +17,10 @@ pub const ROTATION_TOLERANCE: f64 = 1e-4;
 
 #[derive(Debug, Error)]
 pub enum CameraError {
-    #[error("{path}: {source}")]
-    Io { path: String, source: std::io::Error },
-    #[error("{path}: not a camera file (an object with c2w, fx, fy, cx, cy, width, height, or a list of them): {source}")]
-    Json { path: String, source: serde_json::Error },
+    #[error("{path}: {cause}")]
+    Io { path: String, cause: std::io::Error },
+    #[error("{path}: not a camera file (an object with c2w, fx, fy, cx, cy, width, height, or a list of them): {cause}")]
+    Json { path: String, cause: serde_json::Error },
     #[error("{path}: camera {index}{name}: {problem}")]
     Invalid { path: String, index: usize, name: String, problem: String },
     #[error("{path}: the file holds no camera")]
@@ -162,7 +162,7 @@ impl CameraRecord {
 /// Reads a camera file: one camera object or a list of them. Every camera is validated.
 pub fn read_cameras(path: &Path) -> Result<Vec<CameraRecord>, CameraError> {
     let p = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| CameraError::Io { path: p.clone(), source })?;
+    let text = std::fs::read_to_string(path).map_err(|source| CameraError::Io { path: p.clone(), cause: source })?;
     parse_cameras(&text, &p)
 }
 
@@ -171,12 +171,12 @@ pub fn parse_cameras(text: &str, path: &str) -> Result<Vec<CameraRecord>, Camera
     // Parse as a generic value first so that the error for a bad single object is the
     // object's own error, not serde's "did not match any variant".
     let value: serde_json::Value =
-        serde_json::from_str(text).map_err(|source| CameraError::Json { path: path.into(), source })?;
+        serde_json::from_str(text).map_err(|source| CameraError::Json { path: path.into(), cause: source })?;
     let records = match value {
         serde_json::Value::Array(_) => serde_json::from_value::<Vec<CameraRecord>>(value),
         _ => serde_json::from_value::<CameraRecord>(value).map(|c| vec![c]),
     }
-    .map_err(|source| CameraError::Json { path: path.into(), source })?;
+    .map_err(|source| CameraError::Json { path: path.into(), cause: source })?;
     if records.is_empty() {
         return Err(CameraError::Empty { path: path.into() });
     }

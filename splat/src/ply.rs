@@ -43,8 +43,8 @@ const STREAM_NAME: &str = "<PLY stream>";
 
 #[derive(Debug, Error)]
 pub enum PlyError {
-    #[error("{path}: {source}")]
-    Io { path: String, source: io::Error },
+    #[error("{path}: {cause}")]
+    Io { path: String, cause: io::Error },
     #[error("{path}: not a PLY file ({detail})")]
     NotPly { path: String, detail: String },
     #[error("{path}: bad PLY header: {detail}")]
@@ -69,8 +69,8 @@ pub enum PlyError {
     Truncated { path: String, what: String, expected: u128, found: u128 },
     #[error("{path}: vertex {index}: property `{property}` = {value:?} is not a finite f32")]
     NonFinite { path: String, index: usize, property: String, value: f64 },
-    #[error("{path}: cannot write these Gaussians: {source}")]
-    Invalid { path: String, source: GaussiansError },
+    #[error("{path}: cannot write these Gaussians: {cause}")]
+    Invalid { path: String, cause: GaussiansError },
 }
 
 /// The vertex property names in INRIA's order for SH `degree` (what [`write_ply`] writes).
@@ -94,7 +94,7 @@ fn required_names(degree: u32) -> Vec<String> {
 /// Reads an INRIA 3DGS PLY file.
 pub fn read_ply(path: &Path) -> Result<Gaussians, PlyError> {
     let name = path.display().to_string();
-    let io_err = |source| PlyError::Io { path: name.clone(), source };
+    let io_err = |source| PlyError::Io { path: name.clone(), cause: source };
     let file = File::open(path).map_err(io_err)?;
     let len = file.metadata().map_err(io_err)?.len();
     read_impl(BufReader::with_capacity(1 << 20, file), &name, Some(len))
@@ -110,8 +110,8 @@ pub fn read_ply_from<R: Read>(reader: R, name: &str) -> Result<Gaussians, PlyErr
 /// Writes `g` as an INRIA 3DGS PLY file, atomically (temporary name, sync, rename).
 pub fn write_ply(path: &Path, g: &Gaussians) -> Result<(), PlyError> {
     let name = path.display().to_string();
-    let io_err = |source| PlyError::Io { path: name.clone(), source };
-    g.validate().map_err(|source| PlyError::Invalid { path: name.clone(), source })?;
+    let io_err = |source| PlyError::Io { path: name.clone(), cause: source };
+    g.validate().map_err(|source| PlyError::Invalid { path: name.clone(), cause: source })?;
     let tmp = tmp_path(path);
     let result = (|| {
         let file = File::create(&tmp).map_err(io_err)?;
@@ -130,14 +130,14 @@ pub fn write_ply(path: &Path, g: &Gaussians) -> Result<(), PlyError> {
 
 /// Writes `g` as an INRIA 3DGS PLY to any writer (header and body; the writer is flushed).
 pub fn write_ply_to<W: Write>(mut writer: W, g: &Gaussians) -> Result<(), PlyError> {
-    g.validate().map_err(|source| PlyError::Invalid { path: STREAM_NAME.into(), source })?;
+    g.validate().map_err(|source| PlyError::Invalid { path: STREAM_NAME.into(), cause: source })?;
     write_body(&mut writer, g, STREAM_NAME)?;
-    writer.flush().map_err(|source| PlyError::Io { path: STREAM_NAME.into(), source })
+    writer.flush().map_err(|source| PlyError::Io { path: STREAM_NAME.into(), cause: source })
 }
 
 /// Header and body of a validated model.
 fn write_body<W: Write>(w: &mut W, g: &Gaussians, name: &str) -> Result<(), PlyError> {
-    let io_err = |source| PlyError::Io { path: name.into(), source };
+    let io_err = |source| PlyError::Io { path: name.into(), cause: source };
     let names = attribute_names(g.sh_degree);
     let mut header = Header::new();
     header.encoding = Encoding::BinaryLittleEndian;
@@ -235,7 +235,7 @@ impl Scalar {
 /// non-ASCII bytes, numbers that overflow, duplicate element or property names.
 fn read_header_text<R: BufRead>(r: &mut R, name: &str) -> Result<Vec<u8>, PlyError> {
     let header_err = |detail: String| PlyError::Header { path: name.into(), detail };
-    let io_err = |source| PlyError::Io { path: name.into(), source };
+    let io_err = |source| PlyError::Io { path: name.into(), cause: source };
     let mut text = Vec::new();
     let mut line = Vec::new();
     let mut elements: Vec<String> = Vec::new();
@@ -334,7 +334,7 @@ fn skip<R: Read>(r: &mut R, n: u64) -> io::Result<u64> {
 
 /// Skips all records of an element that comes before `vertex`.
 fn skip_element<R: Read>(r: &mut R, el: &ElementDef, name: &str) -> Result<(), PlyError> {
-    let io_err = |source| PlyError::Io { path: name.into(), source };
+    let io_err = |source| PlyError::Io { path: name.into(), cause: source };
     let truncated = |expected: u128, found: u128| PlyError::Truncated {
         path: name.into(),
         what: format!("element `{}`", el.name),
@@ -526,7 +526,7 @@ fn read_vertices<R: BufRead>(
     while done < count {
         let n = chunk.min(count - done);
         let bytes = &mut buf[..n * stride];
-        let got = read_full(r, bytes).map_err(|source| PlyError::Io { path: path(), source })?;
+        let got = read_full(r, bytes).map_err(|source| PlyError::Io { path: path(), cause: source })?;
         if got < bytes.len() {
             return Err(PlyError::Truncated {
                 path: path(),
@@ -813,7 +813,11 @@ mod tests {
     fn missing_file_is_named() {
         let e = read_ply(Path::new("/nonexistent/dir/scene.ply")).unwrap_err();
         assert!(matches!(e, PlyError::Io { .. }));
+        // The message carries the cause; it is not also the error's source, which `{:#}` would
+        // print a second time.
         assert!(e.to_string().contains("/nonexistent/dir/scene.ply"), "{e}");
+        let chained = format!("{:#}", anyhow::Error::new(e));
+        assert_eq!(chained.matches("No such file").count(), 1, "{chained}");
     }
 
     #[test]

@@ -32,8 +32,8 @@ pub const LAST_ROW_TOLERANCE: f64 = 1e-9;
 
 #[derive(Debug, Error)]
 pub enum PosesError {
-    #[error("{path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    #[error("{path}: {cause}")]
+    Io { path: String, cause: std::io::Error },
     #[error("{path}: not a poses file (malformed JSON): {message}")]
     Json { path: String, message: String },
     #[error("{path}: convention is {found:?}, expected \"{CONVENTION}\" (4x4 row-major OpenCV camera-to-world)")]
@@ -195,7 +195,7 @@ pub fn parse_poses(text: &str, path: &str) -> Result<PosesFile, PosesError> {
 /// Reads and checks a `poses.json`.
 pub fn read_poses(path: &Path) -> Result<PosesFile, PosesError> {
     let shown = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| PosesError::Io { path: shown.clone(), source })?;
+    let text = std::fs::read_to_string(path).map_err(|source| PosesError::Io { path: shown.clone(), cause: source })?;
     parse_poses(&text, &shown)
 }
 

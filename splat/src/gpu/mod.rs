@@ -87,8 +87,8 @@ pub enum GpuError {
     NoAdapter,
     #[error("no adapter matches `{wanted}` (set by {source_name}); available: {available}")]
     NoMatch { wanted: String, source_name: String, available: String },
-    #[error("requesting a device from {adapter}: {source}")]
-    Device { adapter: String, source: wgpu::RequestDeviceError },
+    #[error("requesting a device from {adapter}: {cause}")]
+    Device { adapter: String, cause: wgpu::RequestDeviceError },
     #[error("{var}={value}: {why}")]
     BadSetting { var: &'static str, value: String, why: String },
     #[error("{what} would need {needed} bytes in one storage binding; adapter {adapter} allows {limit}")]
@@ -189,7 +189,7 @@ impl GpuContext {
             memory_hints: wgpu::MemoryHints::Performance,
             trace: wgpu::Trace::Off,
         }))
-        .map_err(|source| GpuError::Device { adapter: describe(&info), source })?;
+        .map_err(|source| GpuError::Device { adapter: describe(&info), cause: source })?;
         Ok(GpuContext { adapter, device, queue, info, float_atomics, subgroups, rasterizer })
     }
 

@@ -10,8 +10,8 @@ pub enum DatasetError {
     /// dataset can be obtained and how to use the built-in scene instead.
     #[error("{message}")]
     NotFound { scene: String, looked_in: Vec<PathBuf>, message: String },
-    #[error("{}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    #[error("{}: {cause}", path.display())]
+    Io { path: PathBuf, cause: std::io::Error },
     /// A line of a text file (split file, pose list, NVM) is malformed.
     #[error("{}: line {line}: {problem}", path.display())]
     Line { path: PathBuf, line: usize, problem: String },
@@ -34,7 +34,7 @@ pub enum DatasetError {
 
 impl DatasetError {
     pub fn io(path: &Path, source: std::io::Error) -> Self {
-        DatasetError::Io { path: path.to_path_buf(), source }
+        DatasetError::Io { path: path.to_path_buf(), cause: source }
     }
 
     pub fn line(path: &Path, line: usize, problem: impl Into<String>) -> Self {

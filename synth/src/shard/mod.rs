@@ -110,8 +110,8 @@ pub fn is_valid_key(key: &str) -> bool {
 /// member where there is one.
 #[derive(Debug, Error)]
 pub enum ShardError {
-    #[error("{}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    #[error("{}: {cause}", path.display())]
+    Io { path: PathBuf, cause: std::io::Error },
     #[error("{}: sha256 is {actual}, the manifest says {expected}: the shard is corrupt or was changed", shard.display())]
     Checksum { shard: PathBuf, expected: String, actual: String },
     /// The tar structure itself (truncated file, bad header, unsafe member name).
@@ -126,7 +126,7 @@ pub enum ShardError {
 
 impl ShardError {
     pub fn io(path: &Path, source: std::io::Error) -> Self {
-        ShardError::Io { path: path.to_path_buf(), source }
+        ShardError::Io { path: path.to_path_buf(), cause: source }
     }
 
     pub fn tar(shard: &Path, problem: impl Into<String>) -> Self {

@@ -14,8 +14,8 @@ use safetensors::{Dtype, SafeTensors};
 
 #[derive(Debug, thiserror::Error)]
 pub enum WeightsError {
-    #[error("{file}: cannot read: {source}")]
-    Io { file: String, source: std::io::Error },
+    #[error("{file}: cannot read: {cause}")]
+    Io { file: String, cause: std::io::Error },
     #[error("{file}: not a safetensors file: {reason}")]
     Format { file: String, reason: String },
     #[error("{file}: tensor {name} has dtype {dtype:?}; F32, F16 and BF16 are supported")]
@@ -60,7 +60,7 @@ pub type HostTensors = HashMap<String, (Vec<usize>, Vec<f32>)>;
 /// Host copies of a safetensors file's tensors.
 pub fn read_safetensors(path: &Path) -> Result<HostTensors, WeightsError> {
     let file = path.display().to_string();
-    let bytes = std::fs::read(path).map_err(|source| WeightsError::Io { file: file.clone(), source })?;
+    let bytes = std::fs::read(path).map_err(|source| WeightsError::Io { file: file.clone(), cause: source })?;
     let st = SafeTensors::deserialize(&bytes).map_err(|e| WeightsError::Format { file: file.clone(), reason: e.to_string() })?;
     let mut out = HashMap::new();
     for (name, view) in st.tensors() {
