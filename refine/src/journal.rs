@@ -183,6 +183,14 @@ mod tests {
         dir.join("refined.progress.jsonl")
     }
 
+    /// A journal of run `k` at `path` holding `entries`, closed.
+    fn write_journal(path: &Path, k: &RunKey, entries: &[Done]) {
+        let (mut j, _, _) = Journal::open(path, k).unwrap();
+        for e in entries {
+            j.append(e).unwrap();
+        }
+    }
+
     #[test]
     fn the_journal_sits_beside_the_output() {
         assert_eq!(journal_path(Path::new("a/b/refined.json")), Path::new("a/b/refined.progress.jsonl"));
@@ -211,9 +219,7 @@ mod tests {
     fn a_torn_last_line_is_cut_and_the_next_append_is_whole() {
         let path = temp("torn");
         let k = key(&["a", "b", "c"]);
-        let (mut j, _, _) = Journal::open(&path, &k).unwrap();
-        j.append(&done("a", 1.0)).unwrap();
-        drop(j);
+        write_journal(&path, &k, &[done("a", 1.0)]);
         let whole = std::fs::metadata(&path).unwrap().len();
         let b_line = serde_json::to_string(&done("b", 2.0)).unwrap();
         let mut f = OpenOptions::new().append(true).open(&path).unwrap();
@@ -232,9 +238,7 @@ mod tests {
     fn another_run_or_a_foreign_file_starts_afresh() {
         let path = temp("other");
         let k = key(&["a", "b"]);
-        let (mut j, _, _) = Journal::open(&path, &k).unwrap();
-        j.append(&done("a", 1.0)).unwrap();
-        drop(j);
+        write_journal(&path, &k, &[done("a", 1.0)]);
         for other in [RunKey { config: "cfg2".into(), ..k.clone() }, RunKey { program_sha256: "ef".into(), ..k.clone() }, key(&["b", "a"])] {
             let (j, d, found) = Journal::open(&path, &other).unwrap();
             assert!(d.is_empty() && found == Found::Replaced, "{other:?}");
@@ -242,8 +246,7 @@ mod tests {
             // Now a journal of `other`, with its own header only.
             let text = std::fs::read_to_string(&path).unwrap();
             assert_eq!(text.lines().count(), 1);
-            let (mut j, _, _) = Journal::open(&path, &k).unwrap();
-            j.append(&done("a", 1.0)).unwrap();
+            write_journal(&path, &k, &[done("a", 1.0)]);
         }
         std::fs::write(&path, "not a journal\n{}\n").unwrap();
         let (_, d, found) = Journal::open(&path, &k).unwrap();
@@ -254,10 +257,7 @@ mod tests {
     fn a_line_for_another_query_ends_the_prefix() {
         let path = temp("order");
         let k = key(&["a", "b", "c"]);
-        let (mut j, _, _) = Journal::open(&path, &k).unwrap();
-        j.append(&done("a", 1.0)).unwrap();
-        j.append(&done("c", 3.0)).unwrap();
-        drop(j);
+        write_journal(&path, &k, &[done("a", 1.0), done("c", 3.0)]);
         let (_, d, found) = Journal::open(&path, &k).unwrap();
         assert_eq!((d, found), (vec![done("a", 1.0)], Found::Resumed));
     }

@@ -200,11 +200,9 @@ pub fn fit(
         let view = &views[order[step as usize]];
         run.step(renderer, view, step)?;
         if cfg.log_every > 0 && step % cfg.log_every == 0 {
-            let event = run.log(renderer, view, step)?;
-            if let FitEvent::Log { loss, .. } = event {
-                curve.push((step, loss));
-            }
-            on_event(event)?;
+            let (t, psnr, gaussians) = run.log(renderer, view)?;
+            curve.push((step, t.total));
+            on_event(FitEvent::Log { step, loss: t.total, l1: t.l1, ssim: t.ssim, depth_l1: t.depth_l1, psnr, gaussians })?;
         }
         if cfg.mcmc.is_refine_step(step, cfg.iters) {
             run.refine(renderer, step)?;
@@ -317,16 +315,16 @@ impl<'c> FitRun<'c> {
         Ok(())
     }
 
-    /// The step's loss terms and PSNR (GPU syncs, so only every `log_every` steps).
-    fn log(&self, renderer: &mut Renderer, view: &TrainView, step: u32) -> Result<FitEvent<'static>> {
+    /// The step's loss terms, its PSNR on `view` and the Gaussian count (GPU syncs, so only
+    /// every `log_every` steps).
+    fn log(&self, renderer: &mut Renderer, view: &TrainView) -> Result<(super::loss::LossTerms, f64, usize)> {
         // Checked with the log, not every step (a GPU sync): a frame whose intersection
         // list overflowed rendered without its farthest entries; the buffers grow then.
         let scene = &self.model.as_ref().expect("a model").scene;
         renderer.check_overflow(scene)?;
         let t = self.loss.read_terms(&renderer.ctx);
         let psnr = step_psnr(renderer, &view.rgb);
-        let gaussians = scene.num_gaussians as usize;
-        Ok(FitEvent::Log { step, loss: t.total, l1: t.l1, ssim: t.ssim, depth_l1: t.depth_l1, psnr, gaussians })
+        Ok((t, psnr, scene.num_gaussians as usize))
     }
 
     /// An MCMC refine step: reads the model back, relocates and grows it on the CPU, uploads
