@@ -146,6 +146,11 @@ pub struct FitArgs {
     /// Verify shard checksums before training.
     #[arg(long)]
     pub verify: bool,
+    /// Start afresh even where OUT/checkpoint holds this run's checkpoint (it is replaced at
+    /// the first epoch's end). Without it a rerun resumes.
+    #[arg(long)]
+    #[serde(default)]
+    pub restart: bool,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     #[arg(long, value_enum, default_value = "flex")]
@@ -314,7 +319,7 @@ pub fn run(args: &FitArgs) -> Result<()> {
 
 /// The settings a checkpoint must share with this run to be resumed. Settings added later
 /// append to it only when set, so checkpoints written before them still resume.
-fn run_key(args: &FitArgs) -> String {
+fn run_key(args: &FitArgs) -> Result<String> {
     let mut key = format!(
         "{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}",
         args.shards.display(),
@@ -341,7 +346,11 @@ fn run_key(args: &FitArgs) -> String {
     if args.ema_decay > 0.0 {
         key.push_str(&format!("|ema {}", args.ema_decay));
     }
-    key
+    // The start weights by content: another file under the same name is another run.
+    if let Some(file) = &args.pretrained {
+        key.push_str(&format!("|pretrained {}", synth::shard::sha256_file(file)?));
+    }
+    Ok(key)
 }
 
 fn load_sets(args: &FitArgs) -> Result<(Set, Option<Set>, SceneNorm)> {
@@ -380,8 +389,8 @@ fn optimizer(args: &FitArgs) -> ModuleOptimizer {
 
 fn resume_or_init(args: &FitArgs, net_config: &NetConfig, norm: SceneNorm, device: &Device) -> Result<State> {
     let dir = checkpoint_dir(&args.out)?;
-    let key = run_key(args);
-    if let Some(dir) = dir {
+    let key = run_key(args)?;
+    if let Some(dir) = dir.filter(|dir| !restarted(args, dir)) {
         let Some(meta) = read_meta_of_this_version(&dir)? else {
             return fresh_state(args, net_config, norm, device);
         };
@@ -398,6 +407,14 @@ fn resume_or_init(args: &FitArgs, net_config: &NetConfig, norm: SceneNorm, devic
         eprintln!("{}: checkpoint of a different run (settings changed): starting afresh", dir.display());
     }
     fresh_state(args, net_config, norm, device)
+}
+
+/// Whether `--restart` sets the checkpoint in `dir` aside (said once, on stderr).
+fn restarted(args: &FitArgs, dir: &Path) -> bool {
+    if args.restart {
+        eprintln!("{}: --restart: starting afresh", dir.display());
+    }
+    args.restart
 }
 
 /// The checkpoint's metadata, or `None` (with a message) when it is JSON of another shape: a
@@ -424,7 +441,7 @@ fn fresh_state(args: &FitArgs, net_config: &NetConfig, norm: SceneNorm, device: 
     if let Some(file) = &args.pretrained {
         net = load_pretrained(net, file)?;
     }
-    Ok(State::new(net, optimizer(args), net_config, norm, run_key(args)).with_ema(args.ema_decay))
+    Ok(State::new(net, optimizer(args), net_config, norm, run_key(args)?).with_ema(args.ema_decay))
 }
 
 /// Loads timm weights into every branch's Swin backbone.
@@ -847,7 +864,27 @@ mod tests {
         assert!(help.contains(&stated), "{stated} not in\n{help}");
         // A run keyed before the default moved (1e-3, written into the key as `0.001`) still
         // resumes when its learning rate is given explicitly.
-        let key = run_key(&parse(&["--lr", "1e-3", "--batch-size", "4"]));
+        let key = run_key(&parse(&["--lr", "1e-3", "--batch-size", "4"])).unwrap();
         assert!(key.contains("|nano|30|4|0.001|0.3|"), "{key}");
+    }
+
+    /// `--pretrained` keys the run by the file's content: the same bytes under another name
+    /// resume, other bytes under the same name start afresh.
+    #[test]
+    fn the_run_key_holds_the_pretrained_files_content() {
+        let dir = std::env::temp_dir().join(format!("trainer-key-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (a, b) = (dir.join("a.safetensors"), dir.join("b.safetensors"));
+        std::fs::write(&a, b"weights one").unwrap();
+        std::fs::write(&b, b"weights one").unwrap();
+        let key = |f: &Path| run_key(&parse(&["--pretrained", f.to_str().unwrap()])).unwrap();
+        let (ka, kb) = (key(&a), key(&b));
+        assert_eq!(ka, kb);
+        assert_ne!(ka, run_key(&parse(&[])).unwrap());
+        std::fs::write(&a, b"weights two").unwrap();
+        assert_ne!(key(&a), kb);
+        let err = run_key(&parse(&["--pretrained", dir.join("none").to_str().unwrap()])).unwrap_err();
+        assert!(format!("{err:#}").contains("none"), "{err:#}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

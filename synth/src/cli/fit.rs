@@ -61,6 +61,10 @@ pub struct Args {
     /// Seed of the image order, relocation sampling and noise.
     #[arg(long, default_value_t = 42)]
     pub seed: u64,
+    /// Start afresh even where OUT/checkpoint holds this run's checkpoint (a rebuilt program
+    /// resumes otherwise); it is replaced at the first checkpoint.
+    #[arg(long)]
+    pub restart: bool,
     /// Adapter (index or name substring).
     #[arg(long)]
     pub adapter: Option<String>,
@@ -181,7 +185,7 @@ pub fn run(args: &Args) -> Result<()> {
     let mut renderer = Renderer::new(GpuContext::new(args.adapter.as_deref())?);
     check_capacity(&renderer.ctx, args.cap_max.max(init.len()), init.sh_degree)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let resume = load_checkpoint(&args.out, &key)?;
+    let resume = if args.restart { restart(&args.out) } else { load_checkpoint(&args.out, &key)? };
     if let Some(c) = &resume {
         eprintln!("resuming {} at step {}", args.out.display(), c.step);
     }
@@ -189,6 +193,15 @@ pub fn run(args: &Args) -> Result<()> {
     let outcome = fit_with_progress(args, &key, &mut renderer, init, &train, &cfg, resume)?;
     splat::ply::write_ply(&args.out.join("scene.ply"), &outcome.gaussians)?;
     write_report(args, &ds, &mut renderer, outcome)
+}
+
+/// `--restart`: no checkpoint to resume (said when one is there).
+fn restart(out: &Path) -> Option<Checkpoint> {
+    let state = checkpoint_dir(out).join("state.json");
+    if state.exists() {
+        eprintln!("{}: --restart: starting afresh", state.display());
+    }
+    None
 }
 
 fn run_key(args: &Args, ds: &crate::dataset::Dataset) -> Result<RunKey> {
