@@ -1,11 +1,11 @@
 //! `splat bench`: forward-render time per stage for random scenes at a few image sizes and
-//! Gaussian counts, next to the adapter's measured FMA peak.
+//! Gaussian counts, next to the adapter's measured FMA peak and storage-access rate.
 
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
-use crate::gpu::kernels::{Kernel, BENCH_FMA, BENCH_FMA_CHAINS, BENCH_FMA_ITERS};
+use crate::gpu::kernels::{Kernel, BENCH_COPY, BENCH_FMA, BENCH_FMA_CHAINS, BENCH_FMA_ITERS};
 use crate::gpu::{buffers, grid, GpuContext};
 use crate::random_scene::{default_camera, random_scene, RandomSceneConfig};
 use crate::render::{RenderOptions, Renderer, Stage};
@@ -20,6 +20,11 @@ const FMA_THREADS: u32 = 1 << 20;
 const FLOPS_PER_FMA: f64 = 2.0;
 /// Lanes of a vec4.
 const VEC4_LANES: f64 = 4.0;
+/// f32 elements the copy probes move: 16 MiB, past any adapter's caches, a multiple of the
+/// workgroup size.
+const COPY_ELEMENTS: u32 = 1 << 22;
+/// Bytes a copied f32 element moves (one read, one write).
+const COPY_BYTES_PER_ELEMENT: f64 = 8.0;
 
 /// What to measure.
 #[derive(Clone, Debug)]
@@ -60,6 +65,7 @@ pub struct CaseResult {
 pub struct BenchReport {
     pub adapter: String,
     pub fma_peak_gflops: f64,
+    pub copy: CopyRates,
     pub flops_per_evaluation: f64,
     pub cases: Vec<CaseResult>,
 }
@@ -89,6 +95,53 @@ pub fn fma_peak_gflops(ctx: &GpuContext) -> f64 {
     flops / best.as_secs_f64() / 1e9
 }
 
+/// How fast the adapter moves f32s through storage buffers: a kernel's loads and stores
+/// (`shaders/bench_copy.wgsl`) against the driver's buffer copy.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct CopyRates {
+    /// `bench_copy.wgsl`: GB/s counting one read and one write per element.
+    pub kernel_gbps: f64,
+    /// The same, as ns per element (one storage load plus one store).
+    pub kernel_ns_per_element: f64,
+    /// `copy_buffer_to_buffer` of the same bytes, GB/s counted the same way.
+    pub buffer_copy_gbps: f64,
+}
+
+/// Measures [`CopyRates`] over [`COPY_ELEMENTS`] floats (best of 3 runs after a warm-up),
+/// and checks that the kernel copied them: a probe that moved nothing would report a rate.
+pub fn copy_rates(ctx: &GpuContext) -> anyhow::Result<CopyRates> {
+    let kernel = Kernel::standalone(&ctx.device, &BENCH_COPY);
+    let bytes = COPY_ELEMENTS as u64 * 4;
+    let values: Vec<f32> = (0..COPY_ELEMENTS).map(|i| i as f32).collect();
+    let src = buffers::storage_init(&ctx.device, "copy_src", &values);
+    let dst = buffers::storage(&ctx.device, "copy_dst", bytes);
+    let bind = kernel.bind(&ctx.device, &[&src, &dst]);
+    let (x, y) = grid(COPY_ELEMENTS / crate::constants::WG_SIZE);
+    let best = |record: &dyn Fn(&mut wgpu::CommandEncoder)| {
+        let run = || {
+            let mut enc = ctx.device.create_command_encoder(&Default::default());
+            record(&mut enc);
+            let start = Instant::now();
+            ctx.queue.submit([enc.finish()]);
+            ctx.wait();
+            start.elapsed()
+        };
+        run();
+        (0..3).map(|_| run()).min().unwrap_or(Duration::from_secs(1)).as_secs_f64()
+    };
+    let kernel_s = best(&|enc| {
+        let mut pass = enc.begin_compute_pass(&Default::default());
+        pass.set_pipeline(&kernel.pipeline);
+        pass.set_bind_group(0, &bind, &[]);
+        pass.dispatch_workgroups(x, y, 1);
+    });
+    let copied: Vec<f32> = buffers::read_buffer(ctx, &dst, values.len());
+    anyhow::ensure!(copied == values, "bench_copy.wgsl did not copy its {COPY_ELEMENTS} floats");
+    let buffer_s = best(&|enc| enc.copy_buffer_to_buffer(&src, 0, &dst, 0, bytes));
+    let gbps = |s: f64| COPY_ELEMENTS as f64 * COPY_BYTES_PER_ELEMENT / s / 1e9;
+    Ok(CopyRates { kernel_gbps: gbps(kernel_s), kernel_ns_per_element: kernel_s * 1e9 / COPY_ELEMENTS as f64, buffer_copy_gbps: gbps(buffer_s) })
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     v[v.len() / 2]
@@ -97,6 +150,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// Runs every (size, count) case.
 pub fn run(renderer: &mut Renderer, cfg: &BenchConfig, mut progress: impl FnMut(&str)) -> anyhow::Result<BenchReport> {
     let fma = fma_peak_gflops(&renderer.ctx);
+    let copy = copy_rates(&renderer.ctx)?;
     let mut cases = Vec::new();
     for &n in &cfg.counts {
         // One scene per count, seen through each image size with the same field of view.
@@ -144,14 +198,14 @@ pub fn run(renderer: &mut Renderer, cfg: &BenchConfig, mut progress: impl FnMut(
             });
         }
     }
-    Ok(BenchReport { adapter: renderer.ctx.describe(), fma_peak_gflops: fma, flops_per_evaluation: FLOPS_PER_EVALUATION, cases })
+    Ok(BenchReport { adapter: renderer.ctx.describe(), fma_peak_gflops: fma, copy, flops_per_evaluation: FLOPS_PER_EVALUATION, cases })
 }
 
 /// The report as a Markdown table.
 pub fn table(report: &BenchReport) -> String {
     let mut s = format!(
-        "adapter: {}\nFMA peak (bench_fma.wgsl): {:.1} GFLOP/s\n\n",
-        report.adapter, report.fma_peak_gflops
+        "adapter: {}\nFMA peak (bench_fma.wgsl): {:.1} GFLOP/s\nstorage copy (bench_copy.wgsl, one f32 load + store per element): {:.2} GB/s, {:.2} ns per element; copy_buffer_to_buffer: {:.2} GB/s\n\n",
+        report.adapter, report.fma_peak_gflops, report.copy.kernel_gbps, report.copy.kernel_ns_per_element, report.copy.buffer_copy_gbps
     );
     s.push_str("Scene: splat::random_scene::RandomSceneConfig::bench (scales 2.5 mm to 3 cm, depth 0.5 to 6 m).\n\n");
     s.push_str("| size | Gaussians | isects | frame ms |");

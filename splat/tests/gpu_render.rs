@@ -342,3 +342,13 @@ fn float_atomic_scatter_add_matches_a_serial_sum_in_both_variants() {
         }
     }
 }
+
+/// `splat bench`'s storage probe copies its floats (checked inside) and reports finite rates
+/// whose two units agree: 8 bytes per element.
+#[test]
+fn the_storage_copy_probe_copies_and_reports_consistent_rates() {
+    let r = renderer();
+    let rates = splat::bench::copy_rates(&r.ctx).expect("the probe copies");
+    assert!(rates.kernel_gbps.is_finite() && rates.kernel_gbps > 0.0 && rates.buffer_copy_gbps > 0.0, "{rates:?}");
+    assert!((rates.kernel_gbps * rates.kernel_ns_per_element - 8.0).abs() < 1e-9, "{rates:?}");
+}

@@ -136,6 +136,13 @@ pub const BENCH_FMA: KernelSpec = KernelSpec {
     entry: "bench_fma",
     bindings: &[W],
 };
+/// Storage-access probe used by `splat bench` (not part of rendering).
+pub const BENCH_COPY: KernelSpec = KernelSpec {
+    file: "bench_copy.wgsl",
+    source: shader!("bench_copy.wgsl"),
+    entry: "bench_copy",
+    bindings: &[R, W],
+};
 /// Iterations and independent vec4 chains per thread of `bench_fma.wgsl`.
 pub const BENCH_FMA_ITERS: u64 = 1024;
 pub const BENCH_FMA_CHAINS: u64 = 4;
@@ -156,7 +163,7 @@ pub fn all_specs() -> Vec<&'static KernelSpec> {
     REGISTRY.iter().flat_map(|list| list.iter().copied()).collect()
 }
 
-/// The forward rasterizer's kernels (and the benchmark probe).
+/// The forward rasterizer's kernels (and the benchmark probes).
 pub const FORWARD: &[&KernelSpec] = &[
     &PROJECT,
     &SH_TO_COLOR,
@@ -172,6 +179,7 @@ pub const FORWARD: &[&KernelSpec] = &[
     &RASTERIZE_SUBGROUP,
     &SCATTER_ADD,
     &BENCH_FMA,
+    &BENCH_COPY,
 ];
 
 /// Adapter features a kernel's source may depend on, resolved by [`compose_with`].
