@@ -17,8 +17,6 @@ const ALPHA_MAX: f32 = 0.99;
 const ALPHA_MIN: f32 = 1.0 / 255.0;
 // Stop a pixel when its transmittance would fall to this or below (INRIA, gsplat).
 const TRANSMITTANCE_MIN: f32 = 1e-4;
-// Margin of the x/z, y/z clamp before forming the EWA Jacobian (gsplat persp_proj).
-const FOV_CLAMP_MARGIN: f32 = 0.3;
 // Floor of the eigenvalue discriminant in the radius (gsplat max(0.01f, b*b - det)).
 const EIGEN_DISCRIMINANT_MIN: f32 = 0.01;
 // Threads per workgroup of the 1-D kernels; the scan and sort block size.
@@ -45,6 +43,12 @@ struct Camera {
     sh_degree: u32,
     background: vec3<f32>,
     num_gaussians: u32,
+    // |x / z| and |y / z| beyond which the EWA Jacobian is clamped (positive, negative side):
+    // the field of view widened by gsplat's persp_proj margin (splat::gpu::uniforms::fov_clamp,
+    // splat::constants::FOV_CLAMP_MARGIN), the whole image's also when this camera renders one
+    // band of it.
+    fov_lim_pos: vec2<f32>,
+    fov_lim_neg: vec2<f32>,
 }
 
 // A length, for kernels over one array (splat::gpu::uniforms::LengthParams).

@@ -46,11 +46,8 @@ fn project(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: 
     let size = vec2<f32>(camera.img_size);
     let f = camera.focal;
     let c = camera.principal;
-    let tan_fov = 0.5 * size / f;
-    let lim_pos = (size - c) / f + FOV_CLAMP_MARGIN * tan_fov;
-    let lim_neg = c / f + FOV_CLAMP_MARGIN * tan_fov;
     let rz = 1.0 / p.z;
-    let t = p.z * min(lim_pos, max(-lim_neg, p.xy * rz));
+    let t = p.z * min(camera.fov_lim_pos, max(-camera.fov_lim_neg, p.xy * rz));
     // J is 2x3; as a mat3x2 its columns are d(u,v)/dx, /dy, /dz.
     let jac = mat3x2<f32>(
         vec2<f32>(f.x * rz, 0.0),

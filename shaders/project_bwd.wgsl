@@ -77,11 +77,9 @@ fn project_bwd(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
             let m = r * mat3x3<f32>(vec3<f32>(s.x, 0.0, 0.0), vec3<f32>(0.0, s.y, 0.0), vec3<f32>(0.0, 0.0, s.z));
             let cov_world = m * transpose(m);
             let cov_cam = rot * cov_world * transpose(rot);
-            let size = vec2<f32>(camera.img_size);
             let f = camera.focal;
-            let tan_fov = 0.5 * size / f;
-            let lim_pos = (size - camera.principal) / f + FOV_CLAMP_MARGIN * tan_fov;
-            let lim_neg = camera.principal / f + FOV_CLAMP_MARGIN * tan_fov;
+            let lim_pos = camera.fov_lim_pos;
+            let lim_neg = camera.fov_lim_neg;
             let rz = 1.0 / p.z;
             let rz2 = rz * rz;
             let rz3 = rz2 * rz;

@@ -47,7 +47,11 @@ pub struct CaseResult {
     pub width: u32,
     pub height: u32,
     pub gaussians: usize,
+    /// Summed over the bands.
     pub intersections: u32,
+    /// Horizontal bands the frame was rendered in (1: whole; more when its intersection list
+    /// outgrew the adapter's binding limit).
+    pub bands: u32,
     /// Median wall time of a whole frame submitted at once, readback included (ms).
     pub frame_ms: f64,
     /// Median wall time per stage, each submitted alone (ms; includes one submit-and-wait).
@@ -179,16 +183,19 @@ pub fn run(renderer: &mut Renderer, cfg: &BenchConfig, mut progress: impl FnMut(
                 readback.push(t.readback.as_secs_f64() * 1e3);
                 intersections = t.intersections;
             }
-            let evaluations: u64 = renderer.debug_last_counts().unwrap_or_default().iter().map(|&c| c as u64).sum();
+            // The per-pixel counts are the last band's: a banded frame has no total.
+            let bands = renderer.last_bands();
+            let evaluations: u64 = if bands == 1 { renderer.debug_last_counts().unwrap_or_default().iter().map(|&c| c as u64).sum() } else { 0 };
             let stage_ms: Vec<(String, f64)> =
                 Stage::ALL.iter().zip(per_stage).map(|(s, v)| (s.name().to_string(), median(v))).collect();
             let raster_ms = stage_ms.iter().find(|(s, _)| s == Stage::Rasterize.name()).map_or(f64::NAN, |s| s.1);
-            let gflops = evaluations as f64 * FLOPS_PER_EVALUATION / (raster_ms * 1e-3) / 1e9;
+            let gflops = if bands == 1 { evaluations as f64 * FLOPS_PER_EVALUATION / (raster_ms * 1e-3) / 1e9 } else { f64::NAN };
             cases.push(CaseResult {
                 width: w,
                 height: h,
                 gaussians: n,
                 intersections,
+                bands,
                 frame_ms: median(frame),
                 stage_ms,
                 readback_ms: median(readback),
@@ -208,17 +215,17 @@ pub fn table(report: &BenchReport) -> String {
         report.adapter, report.fma_peak_gflops, report.copy.kernel_gbps, report.copy.kernel_ns_per_element, report.copy.buffer_copy_gbps
     );
     s.push_str("Scene: splat::random_scene::RandomSceneConfig::bench (scales 2.5 mm to 3 cm, depth 0.5 to 6 m).\n\n");
-    s.push_str("| size | Gaussians | isects | frame ms |");
+    s.push_str("| size | Gaussians | isects | bands | frame ms |");
     for st in Stage::ALL {
         s.push_str(&format!(" {} |", st.name()));
     }
-    s.push_str(" readback | raster GFLOP/s (est.) | % of peak |\n|---|---|---|---|");
+    s.push_str(" readback | raster GFLOP/s (est.) | % of peak |\n|---|---|---|---|---|");
     for _ in Stage::ALL {
         s.push_str("---|");
     }
     s.push_str("---|---|---|\n");
     for c in &report.cases {
-        s.push_str(&format!("| {}x{} | {} | {} | {:.1} |", c.width, c.height, c.gaussians, c.intersections, c.frame_ms));
+        s.push_str(&format!("| {}x{} | {} | {} | {} | {:.1} |", c.width, c.height, c.gaussians, c.intersections, c.bands, c.frame_ms));
         for (_, ms) in &c.stage_ms {
             s.push_str(&format!(" {ms:.2} |"));
         }
@@ -229,7 +236,7 @@ pub fn table(report: &BenchReport) -> String {
             100.0 * c.rasterize_share_of_peak
         ));
     }
-    s.push_str("\nStage columns: ms, each stage submitted and waited for alone (includes one submit round trip).\n");
+    s.push_str("\nStage columns: ms, each stage submitted and waited for alone (includes one submit round trip); a frame in bands sums them over its bands and has no GFLOP/s estimate.\n");
     s
 }
 

@@ -352,3 +352,42 @@ fn the_storage_copy_probe_copies_and_reports_consistent_rates() {
     assert!(rates.kernel_gbps.is_finite() && rates.kernel_gbps > 0.0 && rates.buffer_copy_gbps > 0.0, "{rates:?}");
     assert!((rates.kernel_gbps * rates.kernel_ns_per_element - 8.0).abs() < 1e-9, "{rates:?}");
 }
+
+/// A frame whose intersection list outgrows the limit is rendered in bands of whole tile rows
+/// that give the whole frame's image (the same per-tile lists and footprints, so only the
+/// crop's rounding of the principal point differs); a limit one tile row cannot meet is an
+/// error that says so.
+#[test]
+fn a_frame_beyond_the_intersection_limit_renders_in_bands_as_the_whole_frame() {
+    let mut r = Renderer::new(GpuContext::new(None).expect("a wgpu adapter (lavapipe)"));
+    // 120 rows: 8 tile rows, so 3 bands of 48 rows leave the last one 24 rows past the image.
+    let cam = default_camera(160, 120);
+    let g = random_scene(&RandomSceneConfig { num_gaussians: 3000, sh_degree: 1, ..Default::default() }, &cam);
+    let scene = r.upload(&g).unwrap();
+    let (whole, t) = r.render_profiled(&scene, &cam, &RenderOptions::default()).unwrap();
+    assert_eq!(r.last_bands(), 1);
+    let isects = t.intersections;
+    assert!(isects > 5000, "the scene must fill the list: {isects}");
+
+    r.set_isect_limit(isects / 3);
+    assert!(r.isect_limit() <= isects / 3 && r.isect_limit() > isects / 6, "{}", r.isect_limit());
+    let (banded, bt) = r.render_profiled(&scene, &cam, &RenderOptions::default()).unwrap();
+    let bands = r.last_bands();
+    assert!(bands >= 3, "{bands} bands for {isects} intersections under a limit of {}", r.isect_limit());
+    // Gaussians that straddle a band edge are listed in both bands.
+    assert!(bt.intersections >= isects, "{} < {isects}", bt.intersections);
+    assert_eq!((banded.width, banded.height), (whole.width, whole.height));
+    assert_close(&banded, &whole, "banded vs whole");
+    for (b, w) in banded.depth.iter().zip(&whole.depth) {
+        assert!((b - w).abs() <= 1e-4 * w.abs().max(1.0), "depth {b} vs {w}");
+    }
+    // The next frame of this size renders in the same bands, to the same image.
+    let again = r.render(&scene, &cam, &RenderOptions::default()).unwrap();
+    assert_eq!(r.last_bands(), bands);
+    assert_eq!(again, banded, "the same bands render the same image");
+
+    // No band can be thinner than one row of tiles.
+    r.set_isect_limit(16);
+    let err = r.render(&scene, &cam, &RenderOptions::default()).unwrap_err().to_string();
+    assert!(err.contains("one 16-pixel row of tiles"), "{err}");
+}

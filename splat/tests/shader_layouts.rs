@@ -36,7 +36,7 @@ fn a_wrong_binding_declaration_is_caught() {
 #[test]
 fn shader_constants_match_rust() {
     let f = |name: &str| common_constant(name).unwrap_or_else(|| panic!("{name} missing in common.wgsl"));
-    let pairs: [(&str, f64); 16] = [
+    let pairs: [(&str, f64); 15] = [
         ("TILE_SIZE", c::TILE_SIZE as f64),
         ("EPS2D", c::EPS2D as f64),
         ("SIGMA_EXTENT", c::SIGMA_EXTENT as f64),
@@ -45,7 +45,6 @@ fn shader_constants_match_rust() {
         ("ALPHA_MAX", c::ALPHA_MAX as f64),
         ("ALPHA_MIN", c::ALPHA_MIN as f64),
         ("TRANSMITTANCE_MIN", c::TRANSMITTANCE_MIN as f64),
-        ("FOV_CLAMP_MARGIN", c::FOV_CLAMP_MARGIN as f64),
         ("EIGEN_DISCRIMINANT_MIN", c::EIGEN_DISCRIMINANT_MIN as f64),
         ("WG_SIZE", c::WG_SIZE as f64),
         ("LOSS_RUN", c::LOSS_RUN as f64),

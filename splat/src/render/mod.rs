@@ -4,8 +4,11 @@
 //! project → SH colour → depth sort → tile count → scan → intersection sizing → tile keys →
 //! tile sort → tile ranges → rasterize, then reads back the image (and the intersection count,
 //! which tells whether the intersection buffers were large enough; if not, they grow and the
-//! frame is rendered again). Pipelines are built once per [`Renderer`]; the per-frame buffers
-//! are kept and reused while the scene and image size stay the same.
+//! frame is rendered again). A frame whose list would outgrow [`Renderer::isect_limit`] (the
+//! adapter's storage-binding limit, 128 MiB on lavapipe: 33.5M intersections) is rendered in
+//! horizontal bands of whole tile rows, each band a crop of the camera. Pipelines are built
+//! once per [`Renderer`]; the per-frame buffers are kept and reused while the scene and image
+//! size stay the same.
 
 pub mod scan;
 pub mod scatter_add;
@@ -15,7 +18,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use crate::camera::Camera;
-use crate::constants::WG_SIZE;
+use crate::constants::{TILE_SIZE, WG_SIZE};
 use crate::gaussians::{join_rows, sh_band_floats, split_rows, Gaussians, SH_REST_BANDS};
 use crate::gpu::uniforms::{tile_count, CameraUniform, IsectParams};
 use crate::gpu::{buffers, grid, kernels::Kernels, GpuContext, GpuError, MAX_WORKGROUPS_PER_DIM};
@@ -370,8 +373,22 @@ fn dummy_camera(width: u32, height: u32) -> Camera {
 pub struct StageTimes {
     pub stages: Vec<(Stage, Duration)>,
     pub readback: Duration,
-    /// Tile-Gaussian intersections of the frame.
+    /// Tile-Gaussian intersections of the frame (summed over its bands).
     pub intersections: u32,
+}
+
+impl StageTimes {
+    /// Adds a band's times stage by stage (a frame in bands reports their sums).
+    fn add(&mut self, band: &StageTimes) {
+        if self.stages.is_empty() {
+            self.stages = band.stages.iter().map(|&(s, _)| (s, Duration::ZERO)).collect();
+        }
+        for ((_, total), (_, d)) in self.stages.iter_mut().zip(&band.stages) {
+            *total += *d;
+        }
+        self.readback += band.readback;
+        self.intersections = self.intersections.saturating_add(band.intersections);
+    }
 }
 
 /// Render options beside the camera.
@@ -392,6 +409,34 @@ pub struct Renderer {
     pub ctx: GpuContext,
     kernels: Kernels,
     frame: Option<FrameState>,
+    /// Most tile-Gaussian intersections one frame's list may hold.
+    isect_limit: u32,
+    /// The band count the last banded frame needed, for the next frame of that size.
+    bands: Option<BandMemory>,
+    /// Bands of the last frame [`Self::render`] returned (1: whole).
+    last_bands: u32,
+}
+
+/// How many bands frames of one scene and image size need.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct BandMemory {
+    scene_id: u64,
+    width: u32,
+    height: u32,
+    bands: u32,
+}
+
+/// One attempt at a frame (or band): rendered, or the intersections it needs beyond the limit.
+enum Attempt {
+    Rendered(RenderOutput),
+    NeedsMore { wanted: u64 },
+}
+
+/// The largest intersection list a binding limit of `bytes` allows: 4-byte keys, rounded down
+/// to a power of two (capacities grow in powers of two).
+fn isect_limit_for(bytes: u64) -> u32 {
+    let n = (bytes / 4).clamp(1, u32::MAX as u64);
+    1 << n.ilog2()
 }
 
 impl Renderer {
@@ -404,7 +449,29 @@ impl Renderer {
     /// with (to compare variants on one device; `features` must be ones the device has).
     pub fn with_features(ctx: GpuContext, features: crate::gpu::kernels::ShaderFeatures) -> Self {
         let kernels = Kernels::new(&ctx.device, features);
-        Renderer { ctx, kernels, frame: None }
+        let isect_limit = isect_limit_for(ctx.device.limits().max_storage_buffer_binding_size);
+        Renderer { ctx, kernels, frame: None, isect_limit, bands: None, last_bands: 1 }
+    }
+
+    /// Most tile-Gaussian intersections one frame's list holds (16 bytes of GPU memory each:
+    /// two key/value buffer pairs). [`Self::render`] splits a frame that needs more into
+    /// horizontal bands; the training path ([`Self::encode_forward`]) does not, and fails.
+    pub fn isect_limit(&self) -> u32 {
+        self.isect_limit
+    }
+
+    /// How many bands the last frame [`Self::render`] returned was rendered in (1: whole).
+    pub fn last_bands(&self) -> u32 {
+        self.last_bands
+    }
+
+    /// Lowers [`Self::isect_limit`] (to bound the list's memory), rounded down to a power of
+    /// two; it never rises above the adapter's binding limit.
+    pub fn set_isect_limit(&mut self, max_intersections: u32) {
+        let adapter = isect_limit_for(self.ctx.device.limits().max_storage_buffer_binding_size);
+        self.isect_limit = isect_limit_for(max_intersections as u64 * 4).min(adapter);
+        self.frame = None;
+        self.bands = None;
     }
 
     pub fn kernels(&self) -> &Kernels {
@@ -445,7 +512,10 @@ impl Renderer {
         // capacity the last one needed.
         let keep = self.frame.as_ref().filter(|f| f.width == width && f.height == height).map_or(0, |f| f.isect_capacity as u64);
         let initial = (scene.num_gaussians as u64 * INITIAL_ISECTS_PER_GAUSSIAN).max(MIN_ISECT_CAPACITY);
-        let capacity = min_capacity.max(keep).max(initial).next_power_of_two();
+        if min_capacity > self.isect_limit as u64 {
+            return Err(self.list_too_large("the tile-Gaussian intersection list", min_capacity));
+        }
+        let capacity = min_capacity.max(keep).max(initial).next_power_of_two().min(self.isect_limit as u64);
         self.ctx.check_binding("the tile-Gaussian intersection list", capacity * 4)?;
         let capacity = u32::try_from(capacity).unwrap_or(u32::MAX);
         self.frame = None; // free the old buffers first
@@ -494,6 +564,13 @@ impl Renderer {
         Ok(true)
     }
 
+    /// An intersection list of `needed` entries is beyond [`Self::isect_limit`].
+    fn list_too_large(&self, what: &str, needed: u64) -> GpuError {
+        GpuError::BindingTooLarge { what: what.to_string(), needed: needed * 4, limit: self.isect_limit as u64 * 4, adapter: self.ctx.describe() }
+    }
+
+    /// The whole frame, or, when its intersections outgrow the limit, the frame in bands (as
+    /// many as the last frame of this scene and size needed, more when a band outgrows it).
     fn render_inner(
         &mut self,
         scene: &GpuScene,
@@ -501,20 +578,98 @@ impl Renderer {
         opts: &RenderOptions,
         mut times: Option<&mut StageTimes>,
     ) -> Result<RenderOutput, GpuError> {
-        let mut min_capacity = 0;
+        let memory = BandMemory { scene_id: scene.id, width: camera.width, height: camera.height, bands: 1 };
+        let mut bands = self.bands.filter(|m| BandMemory { bands: 1, ..*m } == memory).map_or(1, |m| m.bands);
         loop {
+            if let Some(t) = times.as_deref_mut() {
+                *t = StageTimes::default();
+            }
+            let attempt = if bands == 1 { self.attempt(scene, camera, camera, opts, times.as_deref_mut())? } else { self.render_bands(scene, camera, opts, bands, times.as_deref_mut())? };
+            match attempt {
+                Attempt::Rendered(out) => {
+                    self.bands = (bands > 1).then_some(BandMemory { bands, ..memory });
+                    self.last_bands = bands;
+                    return Ok(out);
+                }
+                Attempt::NeedsMore { wanted } => bands = self.more_bands(camera, bands, wanted)?,
+            }
+        }
+    }
+
+    /// The band count after a band of `bands` wanted `wanted` intersections: enough for that
+    /// density over the frame, and at least one more. A frame cannot have more bands than tile
+    /// rows.
+    fn more_bands(&self, camera: &Camera, bands: u32, wanted: u64) -> Result<u32, GpuError> {
+        let per_band = (wanted as f64 * ISECT_GROWTH / self.isect_limit as f64).ceil() as u32;
+        let next = (bands.saturating_mul(per_band)).max(bands + 1);
+        let tile_rows = camera.height.div_ceil(TILE_SIZE);
+        if bands >= tile_rows {
+            return Err(self.list_too_large(&format!("the tile-Gaussian intersection list of one {TILE_SIZE}-pixel row of tiles"), wanted));
+        }
+        Ok(next.min(tile_rows))
+    }
+
+    /// The frame as `bands` horizontal bands of whole tile rows, each rendered through a crop
+    /// of `camera` (the principal point moved up by the band's first row) and its rows stacked.
+    /// Every band has the same height, so they share one set of buffers; the last may reach
+    /// past the image, and its extra rows are dropped.
+    fn render_bands(
+        &mut self,
+        scene: &GpuScene,
+        camera: &Camera,
+        opts: &RenderOptions,
+        bands: u32,
+        mut times: Option<&mut StageTimes>,
+    ) -> Result<Attempt, GpuError> {
+        let band_height = camera.height.div_ceil(TILE_SIZE).div_ceil(bands) * TILE_SIZE;
+        let mut out = RenderOutput { width: camera.width, height: camera.height, ..Default::default() };
+        for top in (0..camera.height).step_by(band_height as usize) {
+            let band = Camera { height: band_height, cy: camera.cy - top as f64, ..*camera };
+            let mut band_times = times.as_ref().map(|_| StageTimes::default());
+            let part = match self.attempt(scene, &band, camera, opts, band_times.as_mut())? {
+                Attempt::Rendered(part) => part,
+                more => return Ok(more),
+            };
+            let rows = band_height.min(camera.height - top) as usize;
+            let w = camera.width as usize;
+            out.rgb.extend_from_slice(&part.rgb[..rows * w * 3]);
+            out.alpha.extend_from_slice(&part.alpha[..rows * w]);
+            out.depth.extend_from_slice(&part.depth[..rows * w]);
+            if let (Some(t), Some(b)) = (times.as_deref_mut(), band_times) {
+                t.add(&b);
+            }
+        }
+        Ok(Attempt::Rendered(out))
+    }
+
+    /// One frame (or band: `camera` a crop of `frame`) within the limit: grows the list on
+    /// overflow and renders again; `NeedsMore` when it would outgrow [`Self::isect_limit`].
+    fn attempt(
+        &mut self,
+        scene: &GpuScene,
+        camera: &Camera,
+        frame: &Camera,
+        opts: &RenderOptions,
+        mut times: Option<&mut StageTimes>,
+    ) -> Result<Attempt, GpuError> {
+        let (mut min_capacity, mut wanted_before) = (0, 0);
+        loop {
+            if min_capacity > self.isect_limit as u64 {
+                return Ok(Attempt::NeedsMore { wanted: wanted_before });
+            }
             self.prepare(scene, camera.width, camera.height, min_capacity)?;
-            let frame = self.frame.as_ref().expect("prepared");
-            let uniform = CameraUniform::new(camera, scene.sh_degree, opts.background, scene.num_gaussians);
-            self.ctx.queue.write_buffer(&frame.camera, 0, bytemuck::bytes_of(&uniform));
-            let (out, info) = self.run_frame(frame, times.as_deref_mut());
+            let state = self.frame.as_ref().expect("prepared");
+            let uniform = CameraUniform::new(camera, scene.sh_degree, opts.background, scene.num_gaussians).with_fov_clamp_of(frame);
+            self.ctx.queue.write_buffer(&state.camera, 0, bytemuck::bytes_of(&uniform));
+            let (out, info) = self.run_frame(state, times.as_deref_mut());
             let (wanted, overflow) = (info[1], info[2] != 0);
             if !overflow {
                 if let Some(t) = times.as_deref_mut() {
                     t.intersections = wanted;
                 }
-                return Ok(out);
+                return Ok(Attempt::Rendered(out));
             }
+            wanted_before = wanted as u64;
             min_capacity = (wanted as f64 * ISECT_GROWTH) as u64;
             if let Some(t) = times.as_deref_mut() {
                 t.stages.clear();
@@ -590,7 +745,8 @@ impl FrameDebug {
 }
 
 impl Renderer {
-    /// Reads the intermediate buffers of the last rendered frame (tests only: slow).
+    /// Reads the intermediate buffers of the last rendered frame (tests only: slow; after a
+    /// frame rendered in bands, the last band's).
     pub fn debug_last_frame(&self) -> Option<FrameDebug> {
         let f = self.frame.as_ref()?;
         let ctx = &self.ctx;
@@ -609,7 +765,7 @@ impl Renderer {
         })
     }
 
-    /// The `[h][w]` count of list entries each pixel walked in the last frame.
+    /// The `[h][w]` count of list entries each pixel walked in the last frame (band).
     pub fn debug_last_counts(&self) -> Option<Vec<u32>> {
         let f = self.frame.as_ref()?;
         Some(buffers::read_buffer(&self.ctx, &f.out_last, (f.width * f.height) as usize))
