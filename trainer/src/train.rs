@@ -94,6 +94,12 @@ pub struct FitArgs {
     /// timm safetensors weights for the backbone (Swin-V2 only).
     #[arg(long)]
     pub pretrained: Option<PathBuf>,
+    /// A trainer checkpoint (its OUT folder) of the same network, trained on another scene:
+    /// each branch's backbone and fusion neck start from its weights; the heads and domain
+    /// classifiers, which map features into that scene's frame, start afresh.
+    #[arg(long, conflicts_with = "pretrained")]
+    #[serde(default)]
+    pub init_from: Option<PathBuf>,
     #[arg(long, default_value_t = DEFAULT_EPOCHS)]
     pub epochs: usize,
     #[arg(long, default_value_t = DEFAULT_BATCH)]
@@ -350,6 +356,10 @@ fn run_key(args: &FitArgs) -> Result<String> {
     if let Some(file) = &args.pretrained {
         key.push_str(&format!("|pretrained {}", synth::shard::sha256_file(file)?));
     }
+    if let Some(out) = &args.init_from {
+        let dir = source_checkpoint(out)?;
+        key.push_str(&format!("|init-from {}", synth::shard::sha256_file(&dir.join(MODEL_FILE))?));
+    }
     Ok(key)
 }
 
@@ -441,7 +451,32 @@ fn fresh_state(args: &FitArgs, net_config: &NetConfig, norm: SceneNorm, device: 
     if let Some(file) = &args.pretrained {
         net = load_pretrained(net, file)?;
     }
+    if let Some(out) = &args.init_from {
+        net = init_features_from(net, net_config, out, device)?;
+    }
     Ok(State::new(net, optimizer(args), net_config, norm, run_key(args)?).with_ema(args.ema_decay))
+}
+
+/// The checkpoint folder of the trainer run in `out` (`--init-from`).
+fn source_checkpoint(out: &Path) -> Result<PathBuf> {
+    checkpoint_dir(out)?.with_context(|| format!("{}: --init-from names no trainer checkpoint (no checkpoint/{CHECKPOINT_JSON})", out.display()))
+}
+
+/// `net` with each branch's backbone and neck taken from the checkpoint in `out`, which must
+/// hold the same network (variant, backbone, grid and input size).
+fn init_features_from(mut net: GrlocNet, config: &NetConfig, out: &Path, device: &Device) -> Result<GrlocNet> {
+    let dir = source_checkpoint(out)?;
+    let meta = read_meta(&dir)?;
+    if meta.net != *config {
+        bail!("{}: --init-from needs the same network; it holds {:?}, this run builds {:?}", dir.display(), meta.net, config);
+    }
+    let source = load_model(&dir, &meta.net, device)?;
+    for (branch, from) in net.branches.iter_mut().zip(source.branches) {
+        branch.backbone = from.backbone;
+        branch.neck = from.neck;
+    }
+    eprintln!("{}: backbones and necks loaded (heads start afresh)", dir.display());
+    Ok(net)
 }
 
 /// Loads timm weights into every branch's Swin backbone.
@@ -866,6 +901,48 @@ mod tests {
         // resumes when its learning rate is given explicitly.
         let key = run_key(&parse(&["--lr", "1e-3", "--batch-size", "4"])).unwrap();
         assert!(key.contains("|nano|30|4|0.001|0.3|"), "{key}");
+    }
+
+    fn flat(t: burn::tensor::Tensor<1>) -> Vec<f32> {
+        t.into_data().to_vec().unwrap()
+    }
+
+    /// `--init-from` takes each branch's backbone and neck from the checkpoint's network and
+    /// keeps this run's fresh heads; another network is refused by name.
+    #[test]
+    fn init_from_takes_the_backbones_and_necks_and_keeps_fresh_heads() {
+        let device = Device::flex();
+        let config = NetConfig::new(Variant::Grloc, "nano", 4, 64, 64).unwrap();
+        let out = std::env::temp_dir().join(format!("trainer-init-from-{}", std::process::id()));
+        std::fs::create_dir_all(&out).unwrap();
+        device.seed(1);
+        let source = config.init(&device);
+        let args = parse(&[]);
+        let state = State::new(source.clone(), optimizer(&args), &config, SceneNorm { centre: [0.0; 3], scale: 1.0 }, "source".into());
+        save_checkpoint(&out, state).unwrap();
+        device.seed(2);
+        let fresh = config.init(&device);
+        let net = init_features_from(fresh.clone(), &config, &out, &device).unwrap();
+        let embed = |n: &GrlocNet, b: usize| flat(n.branches[b].backbone.swin.as_ref().unwrap().patch_embed.proj.weight.val().flatten(0, 3));
+        let neck = |n: &GrlocNet, b: usize| flat(n.branches[b].neck.as_ref().unwrap().convs[0].weight.val().flatten(0, 3));
+        let domain = |n: &GrlocNet, b: usize| flat(n.branches[b].domain.fc1.weight.val().flatten(0, 1));
+        for b in 0..2 {
+            assert_eq!(embed(&net, b), embed(&source, b), "branch {b}: backbone");
+            assert_eq!(neck(&net, b), neck(&source, b), "branch {b}: neck");
+            assert_eq!(domain(&net, b), domain(&fresh, b), "branch {b}: domain classifier");
+            assert_ne!(embed(&fresh, b), embed(&source, b), "the two seeds must differ for the test to tell");
+        }
+        let head = |n: &GrlocNet, b: usize, ray: bool| {
+            let br = &n.branches[b];
+            let h = if ray { br.ray_head.as_ref() } else { br.point_head.as_ref() };
+            flat(h.unwrap().fc3.weight.val().flatten(0, 1))
+        };
+        assert_eq!(head(&net, 0, true), head(&fresh, 0, true), "ray head");
+        assert_eq!(head(&net, 1, false), head(&fresh, 1, false), "point head");
+        let apr = NetConfig::new(Variant::Apr, "nano", 4, 64, 64).unwrap();
+        let err = init_features_from(apr.init(&device), &apr, &out, &device).unwrap_err().to_string();
+        assert!(err.contains("same network") && err.contains("checkpoint"), "{err}");
+        std::fs::remove_dir_all(&out).unwrap();
     }
 
     /// `--pretrained` keys the run by the file's content: the same bytes under another name
