@@ -418,12 +418,19 @@ pub struct Renderer {
 }
 
 /// How many bands frames of one scene and image size need.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug)]
 struct BandMemory {
     scene_id: u64,
     width: u32,
     height: u32,
     bands: u32,
+}
+
+impl BandMemory {
+    /// Whether this is the memory of `other`'s scene and image size.
+    fn is_for(&self, other: &BandMemory) -> bool {
+        (self.scene_id, self.width, self.height) == (other.scene_id, other.width, other.height)
+    }
 }
 
 /// One attempt at a frame (or band): rendered, or the intersections it needs beyond the limit.
@@ -579,7 +586,7 @@ impl Renderer {
         mut times: Option<&mut StageTimes>,
     ) -> Result<RenderOutput, GpuError> {
         let memory = BandMemory { scene_id: scene.id, width: camera.width, height: camera.height, bands: 1 };
-        let mut bands = self.bands.filter(|m| BandMemory { bands: 1, ..*m } == memory).map_or(1, |m| m.bands);
+        let mut bands = self.bands.filter(|m| m.is_for(&memory)).map_or(1, |m| m.bands);
         loop {
             if let Some(t) = times.as_deref_mut() {
                 *t = StageTimes::default();
