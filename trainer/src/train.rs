@@ -402,7 +402,7 @@ fn resume_or_init(args: &FitArgs, net_config: &NetConfig, norm: SceneNorm, devic
     let key = run_key(args)?;
     if let Some(dir) = dir.filter(|dir| !restarted(args, dir)) {
         let Some(meta) = read_meta_of_this_version(&dir)? else {
-            return fresh_state(args, net_config, norm, device);
+            return fresh_state(args, net_config, norm, key, device);
         };
         if meta.run_key == key && meta.net == *net_config {
             let net = load_model(&dir, &meta.net, device)?;
@@ -416,7 +416,7 @@ fn resume_or_init(args: &FitArgs, net_config: &NetConfig, norm: SceneNorm, devic
         }
         eprintln!("{}: checkpoint of a different run (settings changed): starting afresh", dir.display());
     }
-    fresh_state(args, net_config, norm, device)
+    fresh_state(args, net_config, norm, key, device)
 }
 
 /// Whether `--restart` sets the checkpoint in `dir` aside (said once, on stderr).
@@ -444,8 +444,8 @@ fn read_meta_of_this_version(dir: &Path) -> Result<Option<CheckpointMeta>> {
     }
 }
 
-/// A new network (from `--pretrained` where given) and optimizer.
-fn fresh_state(args: &FitArgs, net_config: &NetConfig, norm: SceneNorm, device: &Device) -> Result<State> {
+/// A new network (from `--pretrained` or `--init-from` where given) and optimizer, keyed `key`.
+fn fresh_state(args: &FitArgs, net_config: &NetConfig, norm: SceneNorm, key: String, device: &Device) -> Result<State> {
     device.seed(args.seed);
     let mut net = net_config.init(device);
     if let Some(file) = &args.pretrained {
@@ -454,7 +454,7 @@ fn fresh_state(args: &FitArgs, net_config: &NetConfig, norm: SceneNorm, device: 
     if let Some(out) = &args.init_from {
         net = init_features_from(net, net_config, out, device)?;
     }
-    Ok(State::new(net, optimizer(args), net_config, norm, run_key(args)?).with_ema(args.ema_decay))
+    Ok(State::new(net, optimizer(args), net_config, norm, key).with_ema(args.ema_decay))
 }
 
 /// The checkpoint folder of the trainer run in `out` (`--init-from`).
@@ -904,7 +904,7 @@ mod tests {
     }
 
     fn flat(t: burn::tensor::Tensor<1>) -> Vec<f32> {
-        t.into_data().to_vec().unwrap()
+        t.into_data().convert::<f32>().try_to_vec::<f32>().expect("f32")
     }
 
     /// `--init-from` takes each branch's backbone and neck from the checkpoint's network and
