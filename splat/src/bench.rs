@@ -80,23 +80,34 @@ pub fn fma_peak_gflops(ctx: &GpuContext) -> f64 {
     let sink = buffers::storage(&ctx.device, "fma_sink", FMA_THREADS as u64 * 4);
     let bind = kernel.bind(&ctx.device, &[&sink]);
     let (x, y) = grid(FMA_THREADS / crate::constants::WG_SIZE);
+    let seconds = best_of_three(ctx, &dispatch(&kernel, &bind, (x, y)));
+    let flops = FMA_THREADS as f64 * BENCH_FMA_ITERS as f64 * BENCH_FMA_CHAINS as f64 * VEC4_LANES * FLOPS_PER_FMA;
+    flops / seconds / 1e9
+}
+
+/// Records one dispatch of `kernel` over a `(x, y)` grid of workgroups.
+fn dispatch<'a>(kernel: &'a Kernel, bind: &'a wgpu::BindGroup, (x, y): (u32, u32)) -> impl Fn(&mut wgpu::CommandEncoder) + 'a {
+    move |enc| {
+        let mut pass = enc.begin_compute_pass(&Default::default());
+        pass.set_pipeline(&kernel.pipeline);
+        pass.set_bind_group(0, bind, &[]);
+        pass.dispatch_workgroups(x, y, 1);
+    }
+}
+
+/// Seconds of the fastest of three submissions of what `record` encodes, after a warm-up one
+/// (pipeline creation is lazy on some drivers).
+fn best_of_three(ctx: &GpuContext, record: &dyn Fn(&mut wgpu::CommandEncoder)) -> f64 {
     let run = || {
         let mut enc = ctx.device.create_command_encoder(&Default::default());
-        {
-            let mut pass = enc.begin_compute_pass(&Default::default());
-            pass.set_pipeline(&kernel.pipeline);
-            pass.set_bind_group(0, &bind, &[]);
-            pass.dispatch_workgroups(x, y, 1);
-        }
+        record(&mut enc);
         let start = Instant::now();
         ctx.queue.submit([enc.finish()]);
         ctx.wait();
         start.elapsed()
     };
-    run(); // warm-up (pipeline creation is lazy on some drivers)
-    let best = (0..3).map(|_| run()).min().unwrap_or(Duration::from_secs(1));
-    let flops = FMA_THREADS as f64 * BENCH_FMA_ITERS as f64 * BENCH_FMA_CHAINS as f64 * VEC4_LANES * FLOPS_PER_FMA;
-    flops / best.as_secs_f64() / 1e9
+    run();
+    (0..3).map(|_| run()).min().unwrap_or(Duration::from_secs(1)).as_secs_f64()
 }
 
 /// How fast the adapter moves f32s through storage buffers: a kernel's loads and stores
@@ -105,10 +116,15 @@ pub fn fma_peak_gflops(ctx: &GpuContext) -> f64 {
 pub struct CopyRates {
     /// `bench_copy.wgsl`: GB/s counting one read and one write per element.
     pub kernel_gbps: f64,
-    /// The same, as ns per element (one storage load plus one store).
-    pub kernel_ns_per_element: f64,
     /// `copy_buffer_to_buffer` of the same bytes, GB/s counted the same way.
     pub buffer_copy_gbps: f64,
+}
+
+impl CopyRates {
+    /// The kernel's time per element (one storage load plus one store), ns.
+    pub fn kernel_ns_per_element(&self) -> f64 {
+        COPY_BYTES_PER_ELEMENT / self.kernel_gbps
+    }
 }
 
 /// Measures [`CopyRates`] over [`COPY_ELEMENTS`] floats (best of 3 runs after a warm-up),
@@ -121,29 +137,12 @@ pub fn copy_rates(ctx: &GpuContext) -> anyhow::Result<CopyRates> {
     let dst = buffers::storage(&ctx.device, "copy_dst", bytes);
     let bind = kernel.bind(&ctx.device, &[&src, &dst]);
     let (x, y) = grid(COPY_ELEMENTS / crate::constants::WG_SIZE);
-    let best = |record: &dyn Fn(&mut wgpu::CommandEncoder)| {
-        let run = || {
-            let mut enc = ctx.device.create_command_encoder(&Default::default());
-            record(&mut enc);
-            let start = Instant::now();
-            ctx.queue.submit([enc.finish()]);
-            ctx.wait();
-            start.elapsed()
-        };
-        run();
-        (0..3).map(|_| run()).min().unwrap_or(Duration::from_secs(1)).as_secs_f64()
-    };
-    let kernel_s = best(&|enc| {
-        let mut pass = enc.begin_compute_pass(&Default::default());
-        pass.set_pipeline(&kernel.pipeline);
-        pass.set_bind_group(0, &bind, &[]);
-        pass.dispatch_workgroups(x, y, 1);
-    });
+    let kernel_s = best_of_three(ctx, &dispatch(&kernel, &bind, (x, y)));
     let copied: Vec<f32> = buffers::read_buffer(ctx, &dst, values.len());
     anyhow::ensure!(copied == values, "bench_copy.wgsl did not copy its {COPY_ELEMENTS} floats");
-    let buffer_s = best(&|enc| enc.copy_buffer_to_buffer(&src, 0, &dst, 0, bytes));
+    let buffer_s = best_of_three(ctx, &|enc| enc.copy_buffer_to_buffer(&src, 0, &dst, 0, bytes));
     let gbps = |s: f64| COPY_ELEMENTS as f64 * COPY_BYTES_PER_ELEMENT / s / 1e9;
-    Ok(CopyRates { kernel_gbps: gbps(kernel_s), kernel_ns_per_element: kernel_s * 1e9 / COPY_ELEMENTS as f64, buffer_copy_gbps: gbps(buffer_s) })
+    Ok(CopyRates { kernel_gbps: gbps(kernel_s), buffer_copy_gbps: gbps(buffer_s) })
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -185,11 +184,16 @@ pub fn run(renderer: &mut Renderer, cfg: &BenchConfig, mut progress: impl FnMut(
             }
             // The per-pixel counts are the last band's: a banded frame has no total.
             let bands = renderer.last_bands();
-            let evaluations: u64 = if bands == 1 { renderer.debug_last_counts().unwrap_or_default().iter().map(|&c| c as u64).sum() } else { 0 };
             let stage_ms: Vec<(String, f64)> =
                 Stage::ALL.iter().zip(per_stage).map(|(s, v)| (s.name().to_string(), median(v))).collect();
             let raster_ms = stage_ms.iter().find(|(s, _)| s == Stage::Rasterize.name()).map_or(f64::NAN, |s| s.1);
-            let gflops = if bands == 1 { evaluations as f64 * FLOPS_PER_EVALUATION / (raster_ms * 1e-3) / 1e9 } else { f64::NAN };
+            let (evaluations, gflops) = match bands {
+                1 => {
+                    let e: u64 = renderer.debug_last_counts().unwrap_or_default().iter().map(|&c| c as u64).sum();
+                    (e, e as f64 * FLOPS_PER_EVALUATION / (raster_ms * 1e-3) / 1e9)
+                }
+                _ => (0, f64::NAN),
+            };
             cases.push(CaseResult {
                 width: w,
                 height: h,
@@ -212,7 +216,7 @@ pub fn run(renderer: &mut Renderer, cfg: &BenchConfig, mut progress: impl FnMut(
 pub fn table(report: &BenchReport) -> String {
     let mut s = format!(
         "adapter: {}\nFMA peak (bench_fma.wgsl): {:.1} GFLOP/s\nstorage copy (bench_copy.wgsl, one f32 load + store per element): {:.2} GB/s, {:.2} ns per element; copy_buffer_to_buffer: {:.2} GB/s\n\n",
-        report.adapter, report.fma_peak_gflops, report.copy.kernel_gbps, report.copy.kernel_ns_per_element, report.copy.buffer_copy_gbps
+        report.adapter, report.fma_peak_gflops, report.copy.kernel_gbps, report.copy.kernel_ns_per_element(), report.copy.buffer_copy_gbps
     );
     s.push_str("Scene: splat::random_scene::RandomSceneConfig::bench (scales 2.5 mm to 3 cm, depth 0.5 to 6 m).\n\n");
     s.push_str("| size | Gaussians | isects | bands | frame ms |");

@@ -343,14 +343,15 @@ fn float_atomic_scatter_add_matches_a_serial_sum_in_both_variants() {
     }
 }
 
-/// `splat bench`'s storage probe copies its floats (checked inside) and reports finite rates
-/// whose two units agree: 8 bytes per element.
+/// `splat bench`'s storage probe copies its floats (compared with the uploaded values inside:
+/// an error otherwise) and reports finite, positive rates.
 #[test]
-fn the_storage_copy_probe_copies_and_reports_consistent_rates() {
+fn the_storage_copy_probe_copies_and_reports_finite_rates() {
     let r = renderer();
     let rates = splat::bench::copy_rates(&r.ctx).expect("the probe copies");
-    assert!(rates.kernel_gbps.is_finite() && rates.kernel_gbps > 0.0 && rates.buffer_copy_gbps > 0.0, "{rates:?}");
-    assert!((rates.kernel_gbps * rates.kernel_ns_per_element - 8.0).abs() < 1e-9, "{rates:?}");
+    for gbps in [rates.kernel_gbps, rates.buffer_copy_gbps] {
+        assert!(gbps.is_finite() && gbps > 0.0, "{rates:?}");
+    }
 }
 
 /// A frame whose intersection list outgrows the limit is rendered in bands of whole tile rows

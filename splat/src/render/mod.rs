@@ -446,6 +446,11 @@ fn isect_limit_for(bytes: u64) -> u32 {
     1 << n.ilog2()
 }
 
+/// The largest intersection list `ctx`'s storage bindings allow.
+fn adapter_isect_limit(ctx: &GpuContext) -> u32 {
+    isect_limit_for(ctx.device.limits().max_storage_buffer_binding_size)
+}
+
 impl Renderer {
     pub fn new(ctx: GpuContext) -> Self {
         let features = crate::gpu::kernels::ShaderFeatures::of(&ctx);
@@ -456,7 +461,7 @@ impl Renderer {
     /// with (to compare variants on one device; `features` must be ones the device has).
     pub fn with_features(ctx: GpuContext, features: crate::gpu::kernels::ShaderFeatures) -> Self {
         let kernels = Kernels::new(&ctx.device, features);
-        let isect_limit = isect_limit_for(ctx.device.limits().max_storage_buffer_binding_size);
+        let isect_limit = adapter_isect_limit(&ctx);
         Renderer { ctx, kernels, frame: None, isect_limit, bands: None, last_bands: 1 }
     }
 
@@ -475,8 +480,7 @@ impl Renderer {
     /// Lowers [`Self::isect_limit`] (to bound the list's memory), rounded down to a power of
     /// two; it never rises above the adapter's binding limit.
     pub fn set_isect_limit(&mut self, max_intersections: u32) {
-        let adapter = isect_limit_for(self.ctx.device.limits().max_storage_buffer_binding_size);
-        self.isect_limit = isect_limit_for(max_intersections as u64 * 4).min(adapter);
+        self.isect_limit = isect_limit_for(max_intersections as u64 * 4).min(adapter_isect_limit(&self.ctx));
         self.frame = None;
         self.bands = None;
     }
