@@ -52,6 +52,11 @@ else
   : "${TRAIN_EPOCHS:=30}" "${TRAIN_BATCH:=4}" "${TRAIN_MAX_SYNTHETIC:=0}" "${TRAIN_BACKBONE:=nano}"
 fi
 # TRAIN_LR (unset: trainer fit's own default, see `trainer fit --help`; sessions 1-12 trained at 1e-3).
+# TRAIN_INIT_FROM (unset: a backbone trained from scratch): another run's network folder
+# (`<run>/grloc` of a pipeline run on another scene, same TRAIN_BACKBONE), whose backbones and
+# fusion necks this run's network starts from (`trainer fit --init-from`; BENCHMARKS.md, trainer,
+# "Session 21" and "Session 22"). The stage reruns when the path changes; the trainer's own run
+# key holds the network's content, so a retrained source restarts that stage's checkpoint.
 # Evaluate and refine on the whole test set (RAP, DSAC*, ACE do): medians of 25 frames moved
 # by tens of centimetres between runs.
 : "${EVAL_STRIDE:=1}"
@@ -128,7 +133,8 @@ val_args=(--val-scene "${scene_args[1]}")
 [ -n "$data_root" ] && val_args+=(--val-data-root "$data_root")
 stage trainer-fit "$run/grloc" "$bin/trainer" fit --shards "$run/shards" \
   --out "$run/grloc" --backbone "$TRAIN_BACKBONE" --epochs "$TRAIN_EPOCHS" --batch-size "$TRAIN_BATCH" \
-  --max-synthetic "$TRAIN_MAX_SYNTHETIC" ${TRAIN_LR:+--lr "$TRAIN_LR"} "${val_args[@]}"
+  --max-synthetic "$TRAIN_MAX_SYNTHETIC" ${TRAIN_LR:+--lr "$TRAIN_LR"} \
+  ${TRAIN_INIT_FROM:+--init-from "$TRAIN_INIT_FROM"} "${val_args[@]}"
 stage trainer-eval "$run/grloc/poses.json" "$bin/trainer" eval --checkpoint "$run/grloc" "${scene_args[@]}" \
   --split test --test-stride "$EVAL_STRIDE" --out "$run/grloc/poses.json"
 stage refine "$run/grloc/refined.json" "$bin/refine" --init "$run/grloc/poses.json" --splat "$run/fit/scene.ply" \

@@ -107,7 +107,8 @@ fn fitting_recovers_a_known_scene_and_runs_refine_and_checkpoints() {
     let (p0, p1) = (psnr(&before.rgb, &held_out.rgb), psnr(&after.rgb, &held_out.rgb));
     eprintln!("held-out PSNR {p0:.2} -> {p1:.2} dB, {} Gaussians, {:.1} s", outcome.gaussians.len(), outcome.seconds);
     assert!(p1 > p0 + 6.0, "held-out PSNR {p0:.2} -> {p1:.2} dB");
-    assert_eq!(checkpoints, 2);
+    // Steps 100 and 200, and the last (300).
+    assert_eq!(checkpoints, 3);
     // MCMC growth ran (300 -> up to the 400 cap) and the curve went down.
     assert!(outcome.gaussians.len() > 300 && outcome.gaussians.len() <= 400, "{}", outcome.gaussians.len());
     let (first, last) = (outcome.curve.first().unwrap().1, outcome.curve.last().unwrap().1);
@@ -187,16 +188,20 @@ fn a_fit_resumed_from_its_checkpoint_takes_the_uninterrupted_fits_next_step() {
         seed: 2,
     };
     let mut renderer = Renderer::new(GpuContext::new(None).expect("a wgpu adapter (lavapipe)"));
-    let mut saved = None;
+    let mut saved = Vec::new();
     let whole = fit(&mut renderer, init.clone(), &views, &fit_cfg, None, |e| {
         if let FitEvent::Checkpoint(c) = e {
-            saved = Some(c.clone());
+            saved.push(c.clone());
         }
         Ok(())
     })
     .unwrap();
-    let saved = saved.expect("a checkpoint at step 40");
-    assert_eq!(saved.step, k);
+    // Step 40, and the last step (a rerun of the finished fit resumes with nothing to run).
+    assert_eq!(saved.iter().map(|c| c.step).collect::<Vec<_>>(), [k, k + 1]);
+    let finished = fit(&mut renderer, init.clone(), &views, &fit_cfg, Some(saved[1].clone()), |_| Ok(())).unwrap();
+    assert_eq!(finished.steps_run, 0);
+    assert!(max_param_diff(&whole.gaussians, &finished.gaussians) == 0.0, "the last checkpoint holds the fitted model");
+    let saved = saved.swap_remove(0);
     let resumed = fit(&mut renderer, init.clone(), &views, &fit_cfg, Some(saved.clone()), |_| Ok(())).unwrap();
     assert_eq!(resumed.steps_run, 1);
     // The same step without the saved Adam moments: what a resume that lost them would do.

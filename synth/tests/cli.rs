@@ -67,14 +67,16 @@ fn make_scene_then_info() {
     assert!(err.contains("SH band-3") && err.contains("the fit's cap"), "{err}");
     assert!(!fit_out.exists(), "no output folder for a refused cap");
 
-    // A rerun resumes from the last checkpoint (step 2: none is written at the end, where the
-    // model is); `--restart` fits from step 0 again.
-    let fit_args = ["fit", "--scene", out_s, "--out", fit_out.to_str().unwrap(), "--iters", "4", "--checkpoint-every", "2", "--cap-max", "200"];
+    // A rerun of the finished fit resumes from its last checkpoint, written at its last step,
+    // with no step left to run; `--restart` fits from step 0 again.
+    let fit_args = ["fit", "--scene", out_s, "--out", fit_out.to_str().unwrap(), "--iters", "4", "--checkpoint-every", "3", "--cap-max", "200"];
     let first = synth(&fit_args);
     assert!(first.status.success(), "{}", String::from_utf8_lossy(&first.stderr));
     let rerun = synth(&fit_args);
     let log = String::from_utf8_lossy(&rerun.stderr);
-    assert!(rerun.status.success() && log.contains("at step 2"), "{log}");
+    assert!(rerun.status.success() && log.contains("at step 4"), "{log}");
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(fit_out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["steps_run_now"], 0, "a finished fit has nothing to rerun");
     let restart: Vec<&str> = fit_args.iter().copied().chain(["--restart"]).collect();
     let again = synth(&restart);
     let log = String::from_utf8_lossy(&again.stderr);

@@ -68,6 +68,19 @@ fn pipeline_with(run: &Path, overrides: &[(&str, &str)]) -> String {
     log
 }
 
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), &target).unwrap();
+        }
+    }
+}
+
 fn png(path: &Path) {
     let img = image::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     assert!(img.width() > 0 && img.height() > 0, "{}", path.display());
@@ -181,6 +194,19 @@ fn pipeline_end_to_end_on_a_tiny_procedural_scene() {
         assert!(log.contains(&format!("== {s}: done in an earlier run")), "{s} reran:\n{log}");
     }
     assert!(log.contains("== refine: its settings, its program or an earlier stage changed"), "refine was not rerun:\n{log}");
+
+    // TRAIN_INIT_FROM starts the network from another run's backbones (a copy of this one's
+    // network: the stage empties its own folder first): the fit and render are reused, the
+    // training and what follows it rerun.
+    let source = run.join("grloc-source");
+    copy_dir(&run.join("grloc"), &source);
+    let log = pipeline_with(&run, &[("EVAL_STRIDE", "2"), ("TRAIN_INIT_FROM", source.to_str().unwrap())]);
+    for s in ["make-scene", "init", "fit", "render"] {
+        assert!(log.contains(&format!("== {s}: done in an earlier run")), "{s} reran:\n{log}");
+    }
+    assert!(log.contains("== trainer-fit: its settings, its program or an earlier stage changed"), "trainer-fit was not rerun:\n{log}");
+    assert!(log.contains("backbones and necks loaded"), "the network did not start from TRAIN_INIT_FROM:\n{log}");
+    assert_eq!(read_poses(&run.join("grloc/poses.json")).unwrap().poses.len(), test_frames.div_ceil(2));
 
     // Refinement lowers the error from a start inside its basin. The network above is metres
     // off (a few training steps), which no render-and-match recovers from, so the start here is

@@ -52,7 +52,8 @@ pub struct FitConfig {
     pub background: [f32; 3],
     /// Read the loss back every this many steps (a GPU sync) for the log.
     pub log_every: u32,
-    /// Steps between checkpoints (0: none).
+    /// Steps between checkpoints, and one at the last step, so that a rerun of a finished fit
+    /// has nothing left to run (0: none).
     pub checkpoint_every: u32,
     /// Seed of the image order.
     pub seed: u64,
@@ -62,7 +63,7 @@ pub struct FitConfig {
 pub enum FitEvent<'a> {
     /// The loss of the step's image, read back every `log_every` steps.
     Log { step: u32, loss: f64, l1: f64, ssim: f64, depth_l1: f64, psnr: f64, gaussians: usize },
-    /// A checkpoint to persist (every `checkpoint_every` steps).
+    /// A checkpoint to persist (every `checkpoint_every` steps, and at the last step).
     Checkpoint(&'a Checkpoint),
     /// One step finished (for progress bars).
     Step { step: u32 },
@@ -208,7 +209,7 @@ pub fn fit(
             run.refine(renderer, step)?;
         }
         let next = step + 1;
-        if cfg.checkpoint_every > 0 && next % cfg.checkpoint_every == 0 && next < cfg.iters {
+        if cfg.checkpoint_every > 0 && (next % cfg.checkpoint_every == 0 || next == cfg.iters) {
             on_event(FitEvent::Checkpoint(&run.checkpoint(renderer, next, &curve)))?;
         }
         on_event(FitEvent::Step { step })?;

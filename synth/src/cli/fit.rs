@@ -55,7 +55,8 @@ pub struct Args {
     /// Evaluate on every n-th test frame.
     #[arg(long, default_value_t = 5)]
     pub test_every: usize,
-    /// Steps between checkpoints.
+    /// Steps between checkpoints; one is also written at the last step, so a rerun of a
+    /// finished fit only rewrites its outputs.
     #[arg(long, default_value_t = 500)]
     pub checkpoint_every: u32,
     /// Seed of the image order, relocation sampling and noise.
