@@ -27,6 +27,11 @@ fn median(v: Vec<f64>) -> f64 {
     synth::poses::median(&v)
 }
 
+/// A tensor's values, row-major.
+fn floats<const D: usize>(t: burn::tensor::Tensor<D>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap()
+}
+
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     anyhow::ensure!(args.len() == 3, "usage: error_parts CHECKPOINT_DIR SCENE_DIR");
@@ -50,12 +55,12 @@ fn main() -> anyhow::Result<()> {
         let rr = solver::rotation_from_rays(targets.d_cam_bn3.clone(), rays.clone());
         let rp = solver::tensor_to_mats(&rp);
         let rr = solver::tensor_to_mats(&rr);
-        let tp = tp.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
-        let pts = points.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
-        let pc = p_cam.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
-        let ray = rays.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
-        let gt_ray = targets.rays_bn3.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
-        let d_cam = targets.d_cam_bn3.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+        let tp = floats(tp);
+        let pts = floats(points);
+        let pc = floats(p_cam);
+        let ray = floats(rays);
+        let gt_ray = floats(targets.rays_bn3);
+        let d_cam = floats(targets.d_cam_bn3);
         let m = pts.len() / 3 / chunk.len();
         for (k, item) in chunk.iter().enumerate() {
             let v = |buf: &[f32], i: usize| DVec3::new(buf[3 * i] as f64, buf[3 * i + 1] as f64, buf[3 * i + 2] as f64);
