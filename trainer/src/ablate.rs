@@ -57,6 +57,42 @@ struct Row {
     median_r_deg: f64,
     within_5cm_5deg: f64,
     frames: usize,
+    /// A seed mean's spread over its seeds; `None` on a per-seed row.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    spread: Option<Spread>,
+}
+
+/// How far one label's seeds scatter: at the CPU budget the seeds of one row differ by up to
+/// 26 cm (BENCHMARKS.md, trainer, session 22), more than many rows' means do, so a mean is
+/// read beside its spread.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+struct Spread {
+    seeds: usize,
+    /// Sample standard deviation (n - 1) of the per-seed medians; 0 for one seed.
+    sd_t_cm: f64,
+    sd_r_deg: f64,
+    min_t_cm: f64,
+    max_t_cm: f64,
+    min_r_deg: f64,
+    max_r_deg: f64,
+}
+
+impl Spread {
+    fn of(group: &[&Row]) -> Spread {
+        let t: Vec<f64> = group.iter().map(|r| r.median_t_cm).collect();
+        let r: Vec<f64> = group.iter().map(|r| r.median_r_deg).collect();
+        let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+        let max = |v: &[f64]| v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        Spread { seeds: group.len(), sd_t_cm: sample_sd(&t), sd_r_deg: sample_sd(&r), min_t_cm: min(&t), max_t_cm: max(&t), min_r_deg: min(&r), max_r_deg: max(&r) }
+    }
+}
+
+fn sample_sd(v: &[f64]) -> f64 {
+    if v.len() < 2 {
+        return 0.0;
+    }
+    let mean = v.iter().sum::<f64>() / v.len() as f64;
+    (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt()
 }
 
 fn slug(label: &str) -> String {
@@ -115,11 +151,12 @@ fn train_and_score(args: &AblateArgs, label: &str, variant: Variant, backbone: &
         median_r_deg: s.median_r_deg,
         within_5cm_5deg: s.within_5cm_5deg,
         frames: s.n,
+        spread: None,
     })
 }
 
 /// Each label's mean over its seeds (labels in first-seen order): the mean of the per-seed
-/// medians, as BENCHMARKS.md reports a spread of seeds.
+/// medians, with their spread, as BENCHMARKS.md reports a set of seeds.
 fn seed_means(rows: &[Row]) -> Vec<Row> {
     let mut labels: Vec<&str> = Vec::new();
     for r in rows {
@@ -137,6 +174,7 @@ fn seed_means(rows: &[Row]) -> Vec<Row> {
                 median_t_cm: mean(|r| r.median_t_cm),
                 median_r_deg: mean(|r| r.median_r_deg),
                 within_5cm_5deg: mean(|r| r.within_5cm_5deg),
+                spread: Some(Spread::of(&group)),
                 ..group[0].clone()
             }
         })
@@ -151,14 +189,23 @@ fn grloc_over_apr(means: &[Row]) -> Option<(f64, f64)> {
     Some((g.median_t_cm / a.median_t_cm, g.median_r_deg / a.median_r_deg))
 }
 
-/// The Markdown table: one line per row and seed; with several seeds, each label's mean too,
-/// and GRLoc's ratio to APR when both were trained.
+/// The Markdown table: one line per row and seed; with several seeds, each label's mean with
+/// its spread (sd and range of the per-seed medians), and GRLoc's ratio to APR when both were
+/// trained.
 fn table_markdown(rows: &[Row]) -> String {
     let multi = rows.iter().any(|r| r.seed.is_some());
-    let mut md = String::from(if multi { "| | seed | median cm / deg | 5cm/5deg |\n|---|---|---|---|\n" } else { "| | median cm / deg | 5cm/5deg |\n|---|---|---|\n" });
+    let mut md = String::from(if multi {
+        "| | seed | median cm / deg | 5cm/5deg | sd cm / deg | range cm | range deg |\n|---|---|---|---|---|---|---|\n"
+    } else {
+        "| | median cm / deg | 5cm/5deg |\n|---|---|---|\n"
+    });
     let line = |r: &Row, seed: &str| {
         let cells = format!("{:.2}/{:.2} | {:.1}% |", r.median_t_cm, r.median_r_deg, 100.0 * r.within_5cm_5deg);
-        if multi { format!("| {} | {seed} | {cells}\n", r.label) } else { format!("| {} | {cells}\n", r.label) }
+        let spread = match &r.spread {
+            Some(s) => format!(" {:.2}/{:.2} | {:.2}-{:.2} | {:.2}-{:.2} |", s.sd_t_cm, s.sd_r_deg, s.min_t_cm, s.max_t_cm, s.min_r_deg, s.max_r_deg),
+            None => " | | |".to_string(),
+        };
+        if multi { format!("| {} | {seed} | {cells}{spread}\n", r.label) } else { format!("| {} | {cells}\n", r.label) }
     };
     for r in rows {
         md.push_str(&line(r, &r.seed.map(|s| s.to_string()).unwrap_or_default()));
@@ -166,7 +213,7 @@ fn table_markdown(rows: &[Row]) -> String {
     if multi {
         let means = seed_means(rows);
         for r in &means {
-            md.push_str(&line(r, "mean"));
+            md.push_str(&line(r, &format!("mean of {}", r.spread.as_ref().map_or(0, |s| s.seeds))));
         }
         if let Some((t, r)) = grloc_over_apr(&means) {
             md.push_str(&format!("\nGRLoc / APR (seed means): {t:.2}x translation, {r:.2}x rotation\n"));
@@ -175,12 +222,22 @@ fn table_markdown(rows: &[Row]) -> String {
     md
 }
 
+/// `ablation.json`: the per-seed rows, and with several seeds each label's mean and spread.
+#[derive(Serialize)]
+struct Table<'a> {
+    rows: &'a [Row],
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    seed_means: Vec<Row>,
+}
+
 fn write_outputs(dir: &std::path::Path, rows: &[Row]) -> Result<()> {
     let md = table_markdown(rows);
     print!("{md}");
     crate::write_file(&dir.join("ablation.md"), md.as_bytes())?;
-    crate::write_file(&dir.join("ablation.json"), serde_json::to_string_pretty(rows)?.as_bytes())?;
-    let plotted = if rows.iter().any(|r| r.seed.is_some()) { seed_means(rows) } else { rows.to_vec() };
+    let multi = rows.iter().any(|r| r.seed.is_some());
+    let table = Table { rows, seed_means: if multi { seed_means(rows) } else { Vec::new() } };
+    crate::write_file(&dir.join("ablation.json"), serde_json::to_string_pretty(&table)?.as_bytes())?;
+    let plotted = if multi { table.seed_means.clone() } else { rows.to_vec() };
     let bars: Vec<(String, f64, f64)> = plotted.iter().map(|r| (r.label.clone(), r.median_t_cm, r.median_r_deg)).collect();
     let png: PathBuf = dir.join("ablation.png");
     synth::plots::bar_pairs_png(&png, "ablation: median error", &bars)?;
@@ -193,7 +250,7 @@ mod tests {
     use super::*;
 
     fn row(label: &str, seed: Option<u64>, t: f64, r: f64) -> Row {
-        Row { label: label.into(), seed, variant: String::new(), backbone: "nano".into(), no_da: false, median_t_cm: t, median_r_deg: r, within_5cm_5deg: 0.0, frames: 100 }
+        Row { label: label.into(), seed, variant: String::new(), backbone: "nano".into(), no_da: false, median_t_cm: t, median_r_deg: r, within_5cm_5deg: 0.0, frames: 100, spread: None }
     }
 
     #[test]
@@ -215,7 +272,12 @@ mod tests {
         assert!((t - 287.5 / 463.3).abs() < 1e-9, "{t}");
         assert!((r - 48.33 / 228.76).abs() < 1e-9, "{r}");
         let md = table_markdown(&rows);
-        assert!(md.contains("| GRLoc | mean | 95.83/16.11 |"), "{md}");
+        // sd of (100.9, 81.3, 105.3): mean 95.833, squared deviations 25.67 + 211.22 + 89.62
+        // = 326.51, / 2 = 163.25, sqrt 12.78; of (17.94, 13.82, 16.57): 2.10.
+        assert!(md.contains("| GRLoc | mean of 3 | 95.83/16.11 | 0.0% | 12.78/2.10 | 81.30-105.30 | 13.82-17.94 |"), "{md}");
+        let s = means[0].spread.as_ref().unwrap();
+        assert_eq!((s.seeds, s.min_t_cm, s.max_t_cm, s.min_r_deg, s.max_r_deg), (3, 146.8, 161.8, 44.36, 95.54));
+        assert!(md.contains("| APR | 2 | 146.80/44.36 | 0.0% | | | |"), "{md}");
         assert!(md.contains("GRLoc / APR (seed means): 0.62x translation, 0.21x rotation"), "{md}");
     }
 
