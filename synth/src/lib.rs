@@ -5,8 +5,10 @@
 //! written in the 7-Scenes layout and doubles as the project's test and default scene.
 //! [`perturb`], [`maps`], [`render`] and [`shard`] turn a fitted splat model into the
 //! trainer's input: perturbed novel views with ground-truth ray and point maps in WebDataset
-//! shards. [`cli`] holds one module per `synth` subcommand.
+//! shards. [`coverage`] measures how near a
+//! test frame stands to the cameras trained on. [`cli`] holds one module per `synth` subcommand.
 pub mod cli;
+pub mod coverage;
 pub mod dataset;
 pub mod init;
 pub mod maps;

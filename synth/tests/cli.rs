@@ -1,5 +1,5 @@
 //! The `synth` binary: `make-scene` then `info` (text and JSON), a `fit` whose cap no adapter
-//! can bind, a fit's resume and `--restart`, and the missing-dataset error.
+//! can bind, a fit's resume and `--restart`, the missing-dataset error, and `coverage`.
 
 mod common;
 
@@ -92,4 +92,101 @@ fn missing_dataset_fails_with_directions() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("chess") && err.contains("TrainSplit.txt") && err.contains("synth make-scene"), "{err}");
+}
+
+/// `synth coverage` against an independent brute force over `synth info --json`'s cameras: the
+/// nearest real training frame of each test frame, a synthetic view placed on a test frame's
+/// own pose (radius 0), a method 10 cm off every test frame, and a poses.json of another split
+/// refused with its file and frame named and nothing written.
+#[test]
+fn coverage_finds_the_nearest_trained_on_camera_and_scores_methods_by_it() {
+    use glam::{DMat3, DMat4, DVec3};
+    use synth::shard::{manifest, Domain, Sample, SampleMeta, ShardWriter};
+
+    let dir = TempDir::new("coverage");
+    let scene = dir.path().join("scene");
+    let made = synth(&["make-scene", "--out", scene.to_str().unwrap(), "--width", "40", "--height", "30", "--frames", "4", "--samples", "1", "--seed", "3"]);
+    assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
+    let info = synth(&["info", "--scene", scene.to_str().unwrap(), "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&info.stdout).unwrap();
+    let pose = |f: &serde_json::Value| {
+        let r: Vec<Vec<f64>> = serde_json::from_value(f["c2w"].clone()).unwrap();
+        DMat4::from_cols_array_2d(&[0, 1, 2, 3].map(|c| [r[0][c], r[1][c], r[2][c], r[3][c]]))
+    };
+    let frames = v["frames"].as_array().unwrap();
+    let split = |s: &str| frames.iter().filter(|f| f["split"] == s).map(|f| (f["name"].as_str().unwrap().to_string(), pose(f))).collect::<Vec<_>>();
+    let (train, test) = (split("train"), split("test"));
+    assert_eq!((train.len(), test.len()), (16, 4));
+
+    // The oracle, computed here: radius max(cm, deg), the DESIGN thresholds' pairing.
+    let cm_deg = |a: &DMat4, b: &DMat4| {
+        let t = (a.w_axis - b.w_axis).truncate().length() * 100.0;
+        let m = DMat3::from_mat4(*a).transpose() * DMat3::from_mat4(*b);
+        let r = ((m.x_axis.x + m.y_axis.y + m.z_axis.z - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees();
+        (t, r)
+    };
+    let nearest = |q: &DMat4| train.iter().map(|(_, c)| cm_deg(c, q)).min_by(|a, b| a.0.max(a.1).total_cmp(&b.0.max(b.1))).unwrap();
+
+    // One synthetic view on test frame 0's pose.
+    let shards = dir.path().join("shards");
+    std::fs::create_dir_all(&shards).unwrap();
+    let (w, h, g) = (8u32, 6u32, 2u32);
+    let c2w = test[0].1;
+    let sample = Sample {
+        key: "synthetic-000000".into(),
+        meta: SampleMeta {
+            pinhole: splat::camera::CameraJson { c2w: splat::camera::mat4_to_rows(&c2w), fx: 8.0, fy: 8.0, cx: 4.0, cy: 3.0, width: w, height: h },
+            grid: g,
+            domain: Domain::Synthetic,
+            source: test[0].0.clone(),
+        },
+        rgb: image::RgbImage::new(w, h),
+        depth: vec![1.0; (w * h) as usize],
+        rays: vec![[0.0, 0.0, 1.0]; (g * g) as usize],
+        points: vec![[0.0, 0.0, 1.0]; (g * g) as usize],
+    };
+    let mut writer = ShardWriter::create(&shards.join(Domain::Synthetic.shard_file(0)), Domain::Synthetic, 0).unwrap();
+    writer.append(&sample).unwrap();
+    let entry = writer.finish().unwrap();
+    let mut m = manifest::Manifest::new(serde_json::json!({}), manifest::Planned { shards: 1, real_samples: 0, synthetic_samples: 1 }, None);
+    m.record(entry);
+    manifest::write_manifest(&shards, &m).unwrap();
+
+    // A method 10 cm off along x on every test frame, rotation exact.
+    let off = |p: &DMat4| DMat4::from_translation(DVec3::new(0.1, 0.0, 0.0)) * *p;
+    let entries: Vec<serde_json::Value> = test.iter().map(|(n, p)| serde_json::json!({"name": n, "c2w": splat::camera::mat4_to_rows(&off(p))})).collect();
+    let method = dir.path().join("method.json");
+    std::fs::write(&method, serde_json::json!({"convention": "opencv_c2w", "poses": entries}).to_string()).unwrap();
+
+    let out = dir.path().join("report/coverage.md");
+    let run = synth(&["coverage", "--scene", scene.to_str().unwrap(), "--shards", shards.to_str().unwrap(), &format!("M={}", method.display()), "--out", out.to_str().unwrap()]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(stdout.contains("4 test frames; trained-on cameras: 16 real training frames, 1 synthetic views"), "{stdout}");
+    assert!(stdout.contains("| M | 4 | 10.000 | 0.000 |"), "{stdout}");
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.with_extension("json")).unwrap()).unwrap();
+    for (k, f) in report["frames"].as_array().unwrap().iter().enumerate() {
+        assert_eq!(f["name"], test[k].0.as_str());
+        let (t, r) = nearest(&test[k].1);
+        let got = (f["real"]["t_cm"].as_f64().unwrap(), f["real"]["r_deg"].as_f64().unwrap());
+        assert!((got.0 - t).abs() < 1e-6 && (got.1 - r).abs() < 1e-6, "frame {k}: {got:?} against {:?}", (t, r));
+        let all = (f["all"]["t_cm"].as_f64().unwrap(), f["all"]["r_deg"].as_f64().unwrap());
+        if k == 0 {
+            assert!(all.0 < 1e-6 && all.1 < 1e-3, "the synthetic view stands on frame 0: {all:?}");
+        } else {
+            assert_eq!(all, got, "frame {k}: the synthetic view on frame 0 is not nearer");
+        }
+    }
+    assert!(out.with_extension("cdf.png").exists());
+
+    // A poses.json of the training split is refused, naming the file and the frame.
+    let wrong = dir.path().join("train.json");
+    let train_entry = serde_json::json!({"name": train[0].0, "c2w": splat::camera::mat4_to_rows(&train[0].1)});
+    std::fs::write(&wrong, serde_json::json!({"convention": "opencv_c2w", "poses": [train_entry]}).to_string()).unwrap();
+    let out2 = dir.path().join("refused.md");
+    let refused = synth(&["coverage", "--scene", scene.to_str().unwrap(), &format!("T={}", wrong.display()), "--out", out2.to_str().unwrap()]);
+    assert!(!refused.status.success());
+    let e = String::from_utf8_lossy(&refused.stderr);
+    assert!(e.contains("train.json") && e.contains(&train[0].0) && e.contains("not in the scene's test split"), "{e}");
+    assert!(!out2.exists());
 }

@@ -10,7 +10,7 @@ use std::process::Command;
 use common::TempDir;
 use synth::maps::{patch_rays_cam, world_points, world_rays};
 use synth::shard::manifest::{self, Manifest, Planned};
-use synth::shard::{load_samples, Domain, Sample, SampleMeta, ShardError, ShardReader, ShardWriter};
+use synth::shard::{load_metas, load_samples, Domain, Sample, SampleMeta, ShardError, ShardReader, ShardWriter};
 
 /// A sample with varied pixels and exact maps of pose `i`.
 fn sample(i: usize, domain: Domain) -> Sample {
@@ -157,6 +157,8 @@ fn corrupt_shards_are_detected_and_named() {
     std::fs::write(&path, &bad_json).unwrap();
     let e = read_all(&path, None).unwrap_err().to_string();
     assert!(e.contains("synthetic-000000.tar: member synthetic-0000.json"), "{e}");
+    let e = ShardReader::open(&path, None).unwrap().metas().unwrap_err().to_string();
+    assert!(e.contains("synthetic-000000.tar: member synthetic-0000.json") && e.contains("not a sample description"), "{e}");
 
     // Truncated anywhere: in a member's data, at a block boundary, or just before the end
     // marker; with or without the checksum.
@@ -231,6 +233,9 @@ fn load_samples_follows_the_manifest_and_refuses_an_unfinished_one() {
     manifest::write_manifest(dir.path(), &m).unwrap();
     assert_eq!(load_samples(dir.path(), Domain::Real, true).unwrap(), samples);
     assert_eq!(load_samples(dir.path(), Domain::Synthetic, false).unwrap().len(), 1);
+    // The descriptions alone, as the whole samples hold them.
+    let metas: Vec<SampleMeta> = samples.iter().map(|s| s.meta.clone()).collect();
+    assert_eq!(load_metas(dir.path(), Domain::Real, true).unwrap(), metas);
     m.check_files(dir.path(), true).unwrap();
 
     // A count that disagrees with the shard is named.
@@ -238,5 +243,7 @@ fn load_samples_follows_the_manifest_and_refuses_an_unfinished_one() {
     m.planned.real_samples = 3;
     manifest::write_manifest(dir.path(), &m).unwrap();
     let e = load_samples(dir.path(), Domain::Real, false).unwrap_err().to_string();
+    assert!(e.contains("real-000000.tar: holds 2 samples, the manifest says 3"), "{e}");
+    let e = load_metas(dir.path(), Domain::Real, false).unwrap_err().to_string();
     assert!(e.contains("real-000000.tar: holds 2 samples, the manifest says 3"), "{e}");
 }

@@ -40,6 +40,9 @@ enum Command {
     /// One result table (median cm/deg, recall) from several poses.json files, as Markdown,
     /// JSON and an error CDF PNG.
     Compare(cli::compare::Args),
+    /// How near each test frame stands to the cameras trained on (real, and synthetic with
+    /// --shards); the nearest trained-on pose as an oracle; methods' errors by coverage.
+    Coverage(cli::coverage::Args),
 }
 
 fn main() -> ExitCode {
@@ -55,6 +58,7 @@ fn main() -> ExitCode {
         Command::Score(a) => cli::score::run(a),
         Command::BenchRender(a) => cli::bench_render::run(a),
         Command::Compare(a) => cli::compare::run(a),
+        Command::Coverage(a) => cli::coverage::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

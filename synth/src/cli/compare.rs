@@ -20,7 +20,7 @@ pub struct Args {
     pub out: Option<PathBuf>,
 }
 
-fn parse_method(s: &str) -> Result<(String, PathBuf), String> {
+pub(crate) fn parse_method(s: &str) -> Result<(String, PathBuf), String> {
     match s.split_once('=') {
         Some((m, p)) if !m.is_empty() && !p.is_empty() => Ok((m.to_string(), PathBuf::from(p))),
         _ => Err(format!("expected METHOD=poses.json, got {s:?}")),
@@ -57,12 +57,21 @@ pub fn run(args: &Args) -> Result<()> {
 }
 
 fn write_outputs(out: &Path, table: &str, rows: &[Row], curves: &[(&str, Vec<(f64, f64)>)]) -> Result<()> {
-    let json = serde_json::to_string_pretty(rows).context("serialising the table")?;
+    write_report(out, table, rows, "pose error CDF", curves)
+}
+
+/// `out` (Markdown), its JSON beside it (`.json`) and an error CDF of `curves` (`.cdf.png`),
+/// each written atomically (the folder is made if missing).
+pub(crate) fn write_report<T: Serialize + ?Sized>(out: &Path, markdown: &str, json: &T, cdf_title: &str, curves: &[(&str, Vec<(f64, f64)>)]) -> Result<()> {
+    let json = serde_json::to_string_pretty(json).context("serialising the table")?;
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
     let json_path = out.with_extension("json");
     let cdf_path = out.with_extension("cdf.png");
-    splat::output::write_atomic(out, |tmp| std::fs::write(tmp, table).with_context(|| format!("writing {}", tmp.display())))?;
+    splat::output::write_atomic(out, |tmp| std::fs::write(tmp, markdown).with_context(|| format!("writing {}", tmp.display())))?;
     splat::output::write_atomic(&json_path, |tmp| std::fs::write(tmp, &json).with_context(|| format!("writing {}", tmp.display())))?;
-    crate::plots::error_cdf_png(&cdf_path, "pose error CDF", curves)?;
+    crate::plots::error_cdf_png(&cdf_path, cdf_title, curves)?;
     println!("wrote {}, {} and {}", out.display(), json_path.display(), cdf_path.display());
     Ok(())
 }

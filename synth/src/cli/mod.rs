@@ -5,6 +5,7 @@
 pub mod bench_render;
 pub mod cameras;
 pub mod compare;
+pub mod coverage;
 pub mod fit;
 pub mod info;
 pub mod init;

@@ -62,8 +62,7 @@ fn encode_exr_rgb(grid: u32, values: &[[f32; 3]]) -> anyhow::Result<Vec<u8>> {
 pub fn decode(shard: &Path, key: &str, members: &[Vec<u8>; 5]) -> Result<Sample, ShardError> {
     let name = |suffix: &str| format!("{key}.{suffix}");
     let bad = |suffix: &str, problem: String| ShardError::member(shard, &name(suffix), problem);
-    let meta: SampleMeta = serde_json::from_slice(&members[0]).map_err(|e| bad("json", format!("not a sample description: {e}")))?;
-    check_meta(&meta).map_err(|p| bad("json", p))?;
+    let meta = decode_meta(shard, key, &members[0])?;
     let (w, h, g) = (meta.pinhole.width as usize, meta.pinhole.height as usize, meta.grid as usize);
 
     let rgb = decode_png(&members[1], (meta.pinhole.width, meta.pinhole.height)).map_err(|p| bad("rgb.png", p))?;
@@ -72,6 +71,15 @@ pub fn decode(shard: &Path, key: &str, members: &[Vec<u8>; 5]) -> Result<Sample,
     let points = decode_exr(&members[4], &["R", "G", "B"], (g, g)).map_err(|p| bad("points.exr", p))?;
     let triples = |v: Vec<f32>| v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect::<Vec<_>>();
     Ok(Sample { key: key.to_string(), meta, rgb, depth, rays: triples(rays), points: triples(points) })
+}
+
+/// A sample's `KEY.json` alone, checked as [`decode`] checks it (for readers that need the
+/// cameras, not the pixels).
+pub fn decode_meta(shard: &Path, key: &str, json: &[u8]) -> Result<SampleMeta, ShardError> {
+    let bad = |problem: String| ShardError::member(shard, &format!("{key}.json"), problem);
+    let meta: SampleMeta = serde_json::from_slice(json).map_err(|e| bad(format!("not a sample description: {e}")))?;
+    check_meta(&meta).map_err(bad)?;
+    Ok(meta)
 }
 
 /// An RGB PNG after checking from its header that it is `size` (before decoding the pixels).

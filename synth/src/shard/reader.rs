@@ -8,7 +8,7 @@ use std::fs::File;
 use std::io::{Read, Seek, SeekFrom};
 use std::path::{Component, Path, PathBuf};
 
-use super::{codec, manifest, Domain, Sample, ShardError, MEMBER_SUFFIXES};
+use super::{codec, manifest, Domain, Sample, SampleMeta, ShardError, MEMBER_SUFFIXES};
 
 /// Tar block size: headers and data are padded to it (POSIX ustar).
 const TAR_BLOCK: u64 = 512;
@@ -62,13 +62,28 @@ impl ShardReader {
     fn read(&mut self, s: &SampleIndex) -> Result<Sample, ShardError> {
         let mut bytes: [Vec<u8>; 5] = Default::default();
         for (slot, member) in bytes.iter_mut().zip(&s.members) {
-            let m = member.as_ref().expect("indexed samples are complete");
-            let bad = |e: std::io::Error| ShardError::member(&self.path, &m.name, format!("cannot be read: {e}"));
-            self.file.seek(SeekFrom::Start(m.offset)).map_err(bad)?;
-            *slot = vec![0; m.size as usize];
-            self.file.read_exact(slot).map_err(bad)?;
+            *slot = self.read_member(member.as_ref().expect("indexed samples are complete"))?;
         }
         codec::decode(&self.path, &s.key, &bytes)
+    }
+
+    fn read_member(&mut self, m: &Member) -> Result<Vec<u8>, ShardError> {
+        let bad = |e: std::io::Error| ShardError::member(&self.path, &m.name, format!("cannot be read: {e}"));
+        self.file.seek(SeekFrom::Start(m.offset)).map_err(bad)?;
+        let mut bytes = vec![0; m.size as usize];
+        self.file.read_exact(&mut bytes).map_err(bad)?;
+        Ok(bytes)
+    }
+
+    /// The remaining samples' descriptions (`KEY.json`) without reading their pixels.
+    pub fn metas(mut self) -> Result<Vec<SampleMeta>, ShardError> {
+        let rest: Vec<SampleIndex> = self.samples.by_ref().collect();
+        rest.iter()
+            .map(|s| {
+                let json = self.read_member(s.members[0].as_ref().expect("indexed samples are complete"))?;
+                codec::decode_meta(&self.path, &s.key, &json)
+            })
+            .collect()
     }
 }
 
@@ -165,18 +180,28 @@ fn check_complete(path: &Path, s: &SampleIndex) -> Result<(), ShardError> {
 /// complete ([`manifest::Manifest::check_complete`]); each shard must hold the count the
 /// manifest gives; with `verify`, each shard's sha256 is checked first.
 pub fn load_samples(dir: &Path, domain: Domain, verify: bool) -> Result<Vec<Sample>, ShardError> {
+    load_each_shard(dir, domain, verify, |reader| reader.collect())
+}
+
+/// Every sample description of `domain` in the shard folder `dir`, in manifest order, checked
+/// as [`load_samples`] checks the samples (pixels are not read).
+pub fn load_metas(dir: &Path, domain: Domain, verify: bool) -> Result<Vec<SampleMeta>, ShardError> {
+    load_each_shard(dir, domain, verify, ShardReader::metas)
+}
+
+/// `read` applied to each shard of `domain` that the complete manifest of `dir` lists, its
+/// outputs concatenated; a shard whose count disagrees with the manifest is an error.
+fn load_each_shard<T>(dir: &Path, domain: Domain, verify: bool, read: impl Fn(ShardReader) -> Result<Vec<T>, ShardError>) -> Result<Vec<T>, ShardError> {
     let m = manifest::read_manifest(dir)?;
     m.check_complete(&dir.join(manifest::MANIFEST_FILE))?;
     let mut out = Vec::new();
     for entry in m.shards.iter().filter(|e| e.domain == domain) {
         let path = dir.join(&entry.file);
-        let before = out.len();
-        for sample in ShardReader::open(&path, verify.then_some(entry.sha256.as_str()))? {
-            out.push(sample?);
+        let items = read(ShardReader::open(&path, verify.then_some(entry.sha256.as_str()))?)?;
+        if items.len() != entry.samples {
+            return Err(ShardError::tar(&path, format!("holds {} samples, the manifest says {}", items.len(), entry.samples)));
         }
-        if out.len() - before != entry.samples {
-            return Err(ShardError::tar(&path, format!("holds {} samples, the manifest says {}", out.len() - before, entry.samples)));
-        }
+        out.extend(items);
     }
     Ok(out)
 }
