@@ -6,7 +6,7 @@
 //! [`perturb`], [`maps`], [`render`] and [`shard`] turn a fitted splat model into the
 //! trainer's input: perturbed novel views with ground-truth ray and point maps in WebDataset
 //! shards. [`coverage`] measures how near a
-//! test frame stands to the cameras trained on. [`cli`] holds one module per `synth` subcommand.
+//! test frame stands to the cameras trained on; [`retrieval`] is the image-retrieval baseline. [`cli`] holds one module per `synth` subcommand.
 pub mod cli;
 pub mod coverage;
 pub mod dataset;
@@ -14,6 +14,7 @@ pub mod init;
 pub mod maps;
 pub mod perturb;
 pub mod render;
+pub mod retrieval;
 pub mod shard;
 pub mod plots;
 pub mod poses;

@@ -1,11 +1,12 @@
 //! The `synth` binary: `make-scene` then `info` (text and JSON), a `fit` whose cap no adapter
-//! can bind, a fit's resume and `--restart`, the missing-dataset error, and `coverage`.
+//! can bind, a fit's resume and `--restart`, the missing-dataset error, `coverage` and `retrieve`.
 
 mod common;
 
 use std::process::Command;
 
 use common::TempDir;
+use synth::shard::{manifest, Domain, Sample, SampleMeta, ShardWriter};
 
 fn synth(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_synth")).args(args).output().expect("running synth")
@@ -101,21 +102,12 @@ fn missing_dataset_fails_with_directions() {
 #[test]
 fn coverage_finds_the_nearest_trained_on_camera_and_scores_methods_by_it() {
     use glam::{DMat3, DMat4, DVec3};
-    use synth::shard::{manifest, Domain, Sample, SampleMeta, ShardWriter};
 
     let dir = TempDir::new("coverage");
     let scene = dir.path().join("scene");
     let made = synth(&["make-scene", "--out", scene.to_str().unwrap(), "--width", "40", "--height", "30", "--frames", "4", "--samples", "1", "--seed", "3"]);
     assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
-    let info = synth(&["info", "--scene", scene.to_str().unwrap(), "--json"]);
-    let v: serde_json::Value = serde_json::from_slice(&info.stdout).unwrap();
-    let pose = |f: &serde_json::Value| {
-        let r: Vec<Vec<f64>> = serde_json::from_value(f["c2w"].clone()).unwrap();
-        DMat4::from_cols_array_2d(&[0, 1, 2, 3].map(|c| [r[0][c], r[1][c], r[2][c], r[3][c]]))
-    };
-    let frames = v["frames"].as_array().unwrap();
-    let split = |s: &str| frames.iter().filter(|f| f["split"] == s).map(|f| (f["name"].as_str().unwrap().to_string(), pose(f))).collect::<Vec<_>>();
-    let (train, test) = (split("train"), split("test"));
+    let (train, test) = (split_poses(&scene, "train"), split_poses(&scene, "test"));
     assert_eq!((train.len(), test.len()), (16, 4));
 
     // The oracle, computed here: radius max(cm, deg), the DESIGN thresholds' pairing.
@@ -129,28 +121,8 @@ fn coverage_finds_the_nearest_trained_on_camera_and_scores_methods_by_it() {
 
     // One synthetic view on test frame 0's pose.
     let shards = dir.path().join("shards");
-    std::fs::create_dir_all(&shards).unwrap();
-    let (w, h, g) = (8u32, 6u32, 2u32);
-    let c2w = test[0].1;
-    let sample = Sample {
-        key: "synthetic-000000".into(),
-        meta: SampleMeta {
-            pinhole: splat::camera::CameraJson { c2w: splat::camera::mat4_to_rows(&c2w), fx: 8.0, fy: 8.0, cx: 4.0, cy: 3.0, width: w, height: h },
-            grid: g,
-            domain: Domain::Synthetic,
-            source: test[0].0.clone(),
-        },
-        rgb: image::RgbImage::new(w, h),
-        depth: vec![1.0; (w * h) as usize],
-        rays: vec![[0.0, 0.0, 1.0]; (g * g) as usize],
-        points: vec![[0.0, 0.0, 1.0]; (g * g) as usize],
-    };
-    let mut writer = ShardWriter::create(&shards.join(Domain::Synthetic.shard_file(0)), Domain::Synthetic, 0).unwrap();
-    writer.append(&sample).unwrap();
-    let entry = writer.finish().unwrap();
-    let mut m = manifest::Manifest::new(serde_json::json!({}), manifest::Planned { shards: 1, real_samples: 0, synthetic_samples: 1 }, None);
-    m.record(entry);
-    manifest::write_manifest(&shards, &m).unwrap();
+    let view = shard_sample("synthetic-000000", Domain::Synthetic, test[0].1, &test[0].0, image::RgbImage::new(8, 6));
+    write_shard_set(&shards, &[], &[view]);
 
     // A method 10 cm off along x on every test frame, rotation exact.
     let off = |p: &DMat4| DMat4::from_translation(DVec3::new(0.1, 0.0, 0.0)) * *p;
@@ -189,4 +161,105 @@ fn coverage_finds_the_nearest_trained_on_camera_and_scores_methods_by_it() {
     let e = String::from_utf8_lossy(&refused.stderr);
     assert!(e.contains("train.json") && e.contains(&train[0].0) && e.contains("not in the scene's test split"), "{e}");
     assert!(!out2.exists());
+}
+
+/// `(name, camera-to-world)` of every frame of `split`, as `synth info --json` prints them.
+fn split_poses(scene: &std::path::Path, split: &str) -> Vec<(String, glam::DMat4)> {
+    let info = synth(&["info", "--scene", scene.to_str().unwrap(), "--json"]);
+    assert!(info.status.success(), "{}", String::from_utf8_lossy(&info.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&info.stdout).unwrap();
+    let pose = |f: &serde_json::Value| {
+        let r: Vec<Vec<f64>> = serde_json::from_value(f["c2w"].clone()).unwrap();
+        glam::DMat4::from_cols_array_2d(&[0, 1, 2, 3].map(|c| [r[0][c], r[1][c], r[2][c], r[3][c]]))
+    };
+    let frames = v["frames"].as_array().unwrap();
+    frames.iter().filter(|f| f["split"] == split).map(|f| (f["name"].as_str().unwrap().to_string(), pose(f))).collect()
+}
+
+/// A shard sample at pose `c2w` with image `rgb` (its maps are placeholders: these tests read
+/// poses and pixels only).
+fn shard_sample(key: &str, domain: Domain, c2w: glam::DMat4, source: &str, rgb: image::RgbImage) -> Sample {
+    let (w, h, g) = (rgb.width(), rgb.height(), 2u32);
+    Sample {
+        key: key.into(),
+        meta: SampleMeta {
+            pinhole: splat::camera::CameraJson { c2w: splat::camera::mat4_to_rows(&c2w), fx: w as f64, fy: w as f64, cx: w as f64 / 2.0, cy: h as f64 / 2.0, width: w, height: h },
+            grid: g,
+            domain,
+            source: source.into(),
+        },
+        rgb,
+        depth: vec![1.0; (w * h) as usize],
+        rays: vec![[0.0, 0.0, 1.0]; (g * g) as usize],
+        points: vec![[0.0, 0.0, 1.0]; (g * g) as usize],
+    }
+}
+
+/// A complete shard folder: one real and one synthetic shard (each left out when empty) and
+/// its manifest.
+fn write_shard_set(dir: &std::path::Path, real: &[Sample], synthetic: &[Sample]) {
+    std::fs::create_dir_all(dir).unwrap();
+    let parts: Vec<(Domain, &[Sample])> = [(Domain::Real, real), (Domain::Synthetic, synthetic)].into_iter().filter(|(_, s)| !s.is_empty()).collect();
+    let planned = manifest::Planned { shards: parts.len(), real_samples: real.len(), synthetic_samples: synthetic.len() };
+    let mut m = manifest::Manifest::new(serde_json::json!({}), planned, None);
+    for (index, (domain, samples)) in parts.into_iter().enumerate() {
+        let mut writer = ShardWriter::create(&dir.join(domain.shard_file(0)), domain, index).unwrap();
+        for s in samples {
+            writer.append(s).unwrap();
+        }
+        m.record(writer.finish().unwrap());
+    }
+    manifest::write_manifest(dir, &m).unwrap();
+}
+
+/// `synth retrieve` over shards holding the training frames' own images: each training frame
+/// retrieves itself (error 0, the oracle being its own pose), a test frame gets a database
+/// pose, and a missing shard folder is named with nothing written.
+#[test]
+fn retrieve_finds_a_frame_itself_and_gives_test_frames_database_poses() {
+    let dir = TempDir::new("retrieve");
+    let scene = dir.path().join("scene");
+    let made = synth(&["make-scene", "--out", scene.to_str().unwrap(), "--width", "40", "--height", "30", "--frames", "3", "--samples", "1", "--seed", "5"]);
+    assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
+    let train = split_poses(&scene, "train");
+    let real: Vec<Sample> = train
+        .iter()
+        .enumerate()
+        .map(|(k, (name, c2w))| {
+            let img = image::open(scene.join(name)).unwrap().to_rgb8();
+            shard_sample(&format!("real-{k:06}"), Domain::Real, *c2w, name, image::imageops::resize(&img, 32, 24, image::imageops::FilterType::Triangle))
+        })
+        .collect();
+    let shards = dir.path().join("shards");
+    write_shard_set(&shards, &real, &[]);
+
+    let own = dir.path().join("train.json");
+    let run = synth(&["retrieve", "--scene", scene.to_str().unwrap(), "--shards", shards.to_str().unwrap(), "--split", "train", "--real-only", "--out", own.to_str().unwrap()]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let file = synth::poses::read_poses(&own).unwrap();
+    assert_eq!(file.poses.len(), train.len());
+    for (e, (name, c2w)) in file.poses.iter().zip(&train) {
+        assert_eq!(&e.name, name);
+        assert!(e.c2w.abs_diff_eq(*c2w, 1e-9), "{name} retrieved another frame: {:?}", e.note);
+    }
+
+    let test = dir.path().join("test.json");
+    let run = synth(&["retrieve", "--scene", scene.to_str().unwrap(), "--shards", shards.to_str().unwrap(), "--out", test.to_str().unwrap()]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let file = synth::poses::read_poses(&test).unwrap();
+    let test_gt = split_poses(&scene, "test");
+    assert_eq!(file.poses.len(), test_gt.len());
+    for (e, (name, gt)) in file.poses.iter().zip(&test_gt) {
+        assert!(train.iter().any(|(_, c)| e.c2w.abs_diff_eq(*c, 1e-9)), "{name}: not a database pose");
+        let t_cm = (e.c2w.w_axis - gt.w_axis).truncate().length() * 100.0;
+        assert!((e.t_err_cm.unwrap() - t_cm).abs() < 1e-6, "{name}: {:?} against {t_cm}", e.t_err_cm);
+    }
+
+    let out = dir.path().join("none.json");
+    let missing = dir.path().join("no-shards");
+    let run = synth(&["retrieve", "--scene", scene.to_str().unwrap(), "--shards", missing.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(!run.status.success());
+    let e = String::from_utf8_lossy(&run.stderr);
+    assert!(e.contains("no-shards"), "{e}");
+    assert!(!out.exists());
 }

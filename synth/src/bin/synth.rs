@@ -43,6 +43,9 @@ enum Command {
     /// How near each test frame stands to the cameras trained on (real, and synthetic with
     /// --shards); the nearest trained-on pose as an oracle; methods' errors by coverage.
     Coverage(cli::coverage::Args),
+    /// The image-retrieval baseline: each frame takes the pose of the most similar shard image
+    /// (tiny-image NCC); poses.json out.
+    Retrieve(cli::retrieve::Args),
 }
 
 fn main() -> ExitCode {
@@ -59,6 +62,7 @@ fn main() -> ExitCode {
         Command::BenchRender(a) => cli::bench_render::run(a),
         Command::Compare(a) => cli::compare::run(a),
         Command::Coverage(a) => cli::coverage::run(a),
+        Command::Retrieve(a) => cli::retrieve::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -139,8 +139,8 @@ fn frame_coverage(test: &[(String, DMat4)], real: &[DMat4], synthetic: &[DMat4],
 }
 
 /// A method's (cm, deg) error on each test frame (in `test` order; `None` where its file has no
-/// entry), scored against the dataset's ground truth (not the file's own `gt_c2w`). An entry for a frame outside the test
-/// split is an error: the file belongs to another scene or split.
+/// entry), scored against the dataset's ground truth (not the file's own `gt_c2w`). An entry
+/// for a frame outside the test split is an error: the file belongs to another scene or split.
 fn method_errors(path: &Path, test: &[(String, DMat4)]) -> Result<Vec<Option<(f64, f64)>>> {
     let poses = read_poses(path)?;
     if let Some(p) = poses.poses.iter().find(|p| !test.iter().any(|(n, _)| *n == p.name)) {

@@ -12,4 +12,5 @@ pub mod init;
 pub mod make_scene;
 pub mod manifest;
 pub mod render;
+pub mod retrieve;
 pub mod score;

@@ -28,7 +28,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 pub use manifest::{read_manifest, Manifest, ShardEntry};
-pub use reader::{load_metas, load_samples, ShardReader};
+pub use reader::{load_each_shard, load_metas, load_samples, ShardReader};
 pub use writer::ShardWriter;
 
 /// Member suffixes of a sample, in the order they are written.

@@ -190,8 +190,9 @@ pub fn load_metas(dir: &Path, domain: Domain, verify: bool) -> Result<Vec<Sample
 }
 
 /// `read` applied to each shard of `domain` that the complete manifest of `dir` lists, its
-/// outputs concatenated; a shard whose count disagrees with the manifest is an error.
-fn load_each_shard<T>(dir: &Path, domain: Domain, verify: bool, read: impl Fn(ShardReader) -> Result<Vec<T>, ShardError>) -> Result<Vec<T>, ShardError> {
+/// outputs concatenated; a shard whose count disagrees with the manifest is an error. Keeps
+/// only what `read` returns, so a pass over many samples need not hold their pixels.
+pub fn load_each_shard<T>(dir: &Path, domain: Domain, verify: bool, read: impl Fn(ShardReader) -> Result<Vec<T>, ShardError>) -> Result<Vec<T>, ShardError> {
     let m = manifest::read_manifest(dir)?;
     m.check_complete(&dir.join(manifest::MANIFEST_FILE))?;
     let mut out = Vec::new();
