@@ -104,9 +104,7 @@ fn coverage_finds_the_nearest_trained_on_camera_and_scores_methods_by_it() {
     use glam::{DMat3, DMat4, DVec3};
 
     let dir = TempDir::new("coverage");
-    let scene = dir.path().join("scene");
-    let made = synth(&["make-scene", "--out", scene.to_str().unwrap(), "--width", "40", "--height", "30", "--frames", "4", "--samples", "1", "--seed", "3"]);
-    assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
+    let scene = small_scene(&dir, 4, 3);
     let (train, test) = (split_poses(&scene, "train"), split_poses(&scene, "test"));
     assert_eq!((train.len(), test.len()), (16, 4));
 
@@ -161,6 +159,15 @@ fn coverage_finds_the_nearest_trained_on_camera_and_scores_methods_by_it() {
     let e = String::from_utf8_lossy(&refused.stderr);
     assert!(e.contains("train.json") && e.contains(&train[0].0) && e.contains("not in the scene's test split"), "{e}");
     assert!(!out2.exists());
+}
+
+/// A 40x30 procedural scene of `frames` frames per path under `dir/scene`.
+fn small_scene(dir: &TempDir, frames: u32, seed: u32) -> std::path::PathBuf {
+    let scene = dir.path().join("scene");
+    let (frames, seed) = (frames.to_string(), seed.to_string());
+    let made = synth(&["make-scene", "--out", scene.to_str().unwrap(), "--width", "40", "--height", "30", "--frames", &frames, "--samples", "1", "--seed", &seed]);
+    assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
+    scene
 }
 
 /// `(name, camera-to-world)` of every frame of `split`, as `synth info --json` prints them.
@@ -218,9 +225,7 @@ fn write_shard_set(dir: &std::path::Path, real: &[Sample], synthetic: &[Sample])
 #[test]
 fn retrieve_finds_a_frame_itself_and_gives_test_frames_database_poses() {
     let dir = TempDir::new("retrieve");
-    let scene = dir.path().join("scene");
-    let made = synth(&["make-scene", "--out", scene.to_str().unwrap(), "--width", "40", "--height", "30", "--frames", "3", "--samples", "1", "--seed", "5"]);
-    assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
+    let scene = small_scene(&dir, 3, 5);
     let train = split_poses(&scene, "train");
     let real: Vec<Sample> = train
         .iter()
