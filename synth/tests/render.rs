@@ -128,6 +128,44 @@ fn render_writes_a_complete_verified_shard_set_and_resumes() {
     assert!(!e.status.success());
     let e = String::from_utf8_lossy(&e.stderr);
     assert!(e.contains("other settings") && e.contains("views"), "{e}");
+    // Training shards keep the settings of sets written before `--around` (no key for it).
+    assert!(m.settings.get(manifest::AROUND_SETTING).is_none(), "{}", m.settings);
+    assert_eq!(manifest::views_around(&out).unwrap(), Split::Train);
+    evaluation_shards_hold_the_test_frames_and_renders_at_their_poses(&dir, &ds, scene_s, ply_s, out_s);
+}
+
+/// `--around test --trans 0 --rot 0`: the real samples are the test photos with their poses
+/// (as the dataset loads them), view `i` is a render at test pose `i mod n`, the manifest says
+/// so, and the commands that take training shards refuse the set.
+fn evaluation_shards_hold_the_test_frames_and_renders_at_their_poses(dir: &TempDir, ds: &Dataset, scene_s: &str, ply_s: &str, train_s: &str) {
+    let out = dir.path().join("at-test");
+    let out_s = out.to_str().unwrap();
+    ok(&synth(&render_args(scene_s, ply_s, out_s, &["--around", "test", "--views", "6", "--trans", "0", "--rot", "0"])));
+    let test = ds.frames(Split::Test);
+    assert_eq!(test.len(), 4);
+    let real = load_samples(&out, Domain::Real, true).unwrap();
+    let synthetic = load_samples(&out, Domain::Synthetic, true).unwrap();
+    assert_eq!((real.len(), synthetic.len()), (4, 6));
+    for (s, f) in real.iter().zip(test) {
+        assert_eq!((s.meta.source.as_str(), s.meta.camera().c2w), (f.name.as_str(), f.camera.c2w));
+        assert_eq!(s.rgb, image::imageops::resize(&f.load_rgb().unwrap(), 32, 24, image::imageops::FilterType::Triangle), "{}: the photo", s.key);
+    }
+    for (i, s) in synthetic.iter().enumerate() {
+        let f = &test[i % test.len()];
+        assert_eq!(s.meta.source, f.name);
+        assert!(s.meta.camera().c2w.abs_diff_eq(f.camera.c2w, 1e-12), "{}: at its test pose", s.key);
+    }
+    assert_eq!(manifest::read_manifest(&out).unwrap().settings[manifest::AROUND_SETTING], "test");
+    assert_eq!(manifest::views_around(&out).unwrap(), Split::Test);
+    let retrieved = dir.path().join("retrieved.json");
+    let e = synth(&["retrieve", "--scene", scene_s, "--shards", out_s, "--out", retrieved.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&e.stderr);
+    assert!(!e.status.success() && err.contains("manifest.json") && err.contains("around the test split"), "{err}");
+    assert!(!retrieved.exists());
+    let e = synth(&["coverage", "--scene", scene_s, "--shards", out_s]);
+    assert!(!e.status.success() && String::from_utf8_lossy(&e.stderr).contains("around the test split"));
+    // The training shards still serve as a database.
+    ok(&synth(&["retrieve", "--scene", scene_s, "--shards", train_s, "--out", retrieved.to_str().unwrap()]));
 }
 
 #[test]

@@ -1,6 +1,8 @@
 //! `trainer eval`: poses for a dataset split from a checkpoint, written as DESIGN.md's
 //! poses.json (ground truth and errors filled in where known), with the result table printed
-//! and an error CDF PNG beside the poses.
+//! and an error CDF PNG beside the poses. `trainer eval-shards` does the same for the samples
+//! of a shard folder: renders of held-out poses (`synth render --around test`) score the
+//! network on the test poses apart from the photographs' domain.
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -10,7 +12,8 @@ use burn::tensor::Device;
 use glam::{DMat3, DMat4};
 use synth::dataset::{Dataset, DatasetArgs, LoadOptions, Split};
 use synth::poses::{PoseEntry, PosesFile};
-use synth::shard::Domain;
+use splat::camera::Camera;
+use synth::shard::{load_each_shard, Domain, ShardReader};
 
 use crate::backend::BackendKind;
 use crate::data::{self, Item, SceneNorm};
@@ -37,6 +40,27 @@ pub struct EvalArgs {
     pub backend: BackendKind,
     /// Which weights to evaluate: the weight average when the checkpoint kept one (`ema`), or
     /// the trained weights as the last step left them (`raw`).
+    #[arg(long, value_enum, default_value = "ema")]
+    pub weights: WeightsArg,
+}
+
+#[derive(Clone, Debug, clap::Args)]
+pub struct EvalShardsArgs {
+    /// `trainer fit`'s output folder (or its `checkpoint/` folder).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Shard folder whose samples are scored (`synth render --around test`: the test photos
+    /// and renders at or near the test poses).
+    #[arg(long)]
+    pub shards: PathBuf,
+    /// Which samples: the renders (`synthetic`) or the photographs (`real`).
+    #[arg(long, value_enum, default_value = "synthetic")]
+    pub domain: Domain,
+    /// poses.json to write (frames named by sample key).
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, value_enum, default_value = "flex")]
+    pub backend: BackendKind,
     #[arg(long, value_enum, default_value = "ema")]
     pub weights: WeightsArg,
 }
@@ -92,15 +116,28 @@ pub fn frames_items(dataset: &Dataset, split: Split, net: &NetConfig, norm: &Sce
     let mut items = Vec::with_capacity(frames.len());
     for frame in frames {
         let rgb = frame.load_rgb().with_context(|| format!("frame {}", frame.name))?;
-        let rgb = if (rgb.width() as usize, rgb.height() as usize) == (net.width, net.height) {
-            rgb
-        } else {
-            image::imageops::resize(&rgb, net.width as u32, net.height as u32, image::imageops::FilterType::Triangle)
-        };
-        let camera = frame.camera.resized(net.width as u32, net.height as u32);
-        items.push(data::item_from_frame(&frame.name, Domain::Real, &rgb, &camera, net.grid, norm));
+        items.push(item_at_net_size(&frame.name, Domain::Real, rgb, &frame.camera, net, norm));
     }
     Ok(items)
+}
+
+/// An image and its camera as an item at the network's input size (image resized, intrinsics
+/// rescaled, ground truth from the pose).
+fn item_at_net_size(name: &str, domain: Domain, rgb: image::RgbImage, camera: &Camera, net: &NetConfig, norm: &SceneNorm) -> Item {
+    let rgb = if (rgb.width() as usize, rgb.height() as usize) == (net.width, net.height) {
+        rgb
+    } else {
+        image::imageops::resize(&rgb, net.width as u32, net.height as u32, image::imageops::FilterType::Triangle)
+    };
+    let camera = camera.resized(net.width as u32, net.height as u32);
+    data::item_from_frame(name, domain, &rgb, &camera, net.grid, norm)
+}
+
+/// The `domain` samples of a shard folder as items at the network's input size, one shard's
+/// pixels held at a time.
+pub fn shard_items(dir: &Path, domain: Domain, net: &NetConfig, norm: &SceneNorm) -> Result<Vec<Item>> {
+    let read = |reader: ShardReader| reader.map(|s| s.map(|s| item_at_net_size(&s.key, domain, s.rgb.clone(), &s.meta.camera(), net, norm))).collect();
+    load_each_shard(dir, domain, false, read).with_context(|| format!("reading the {domain} shards in {}", dir.display()))
 }
 
 /// Items of `scene`'s `split` with the default load options (validation during training).
@@ -136,18 +173,41 @@ fn pose_matrix(r: &DMat3, t: glam::DVec3) -> DMat4 {
 }
 
 pub fn run(args: &EvalArgs) -> Result<()> {
-    let dir = resolve_checkpoint(&args.checkpoint)?;
-    let meta = train::read_meta(&dir)?;
-    let device = args.backend.device().map_err(anyhow::Error::msg)?;
-    let (net, weights_file) = load_eval_model(&dir, &meta, args.weights, &device)?;
-    eprintln!("weights: {}", weights_file.display());
+    let (net, meta, device) = load_checkpoint(&args.checkpoint, args.weights, args.backend)?;
     let dataset = args.dataset.open()?;
     let items = frames_items(&dataset, args.split.split(), &meta.net, &meta.norm)?;
     if items.is_empty() {
         bail!("{}: the {:?} split has no frames", args.dataset.scene, args.split);
     }
+    score(&net, &meta, &items, (args.backend, &device), &args.out, &args.dataset.scene)
+}
+
+pub fn run_shards(args: &EvalShardsArgs) -> Result<()> {
+    let around = synth::shard::manifest::views_around(&args.shards)?;
+    let (net, meta, device) = load_checkpoint(&args.checkpoint, args.weights, args.backend)?;
+    let items = shard_items(&args.shards, args.domain, &meta.net, &meta.norm)?;
+    if items.is_empty() {
+        bail!("{}: no {} samples", args.shards.display(), args.domain);
+    }
+    eprintln!("{}: {} {} samples of the {around} split", args.shards.display(), items.len(), args.domain);
+    score(&net, &meta, &items, (args.backend, &device), &args.out, &format!("{} {}", args.shards.display(), args.domain))
+}
+
+/// The network of a checkpoint (the weights chosen by `weights`) and its metadata.
+fn load_checkpoint(path: &Path, weights: WeightsArg, backend: BackendKind) -> Result<(GrlocNet, train::CheckpointMeta, Device)> {
+    let dir = resolve_checkpoint(path)?;
+    let meta = train::read_meta(&dir)?;
+    let device = backend.device().map_err(anyhow::Error::msg)?;
+    let (net, weights_file) = load_eval_model(&dir, &meta, weights, &device)?;
+    eprintln!("weights: {}", weights_file.display());
+    Ok((net, meta, device))
+}
+
+/// Predicts `items`' poses, writes them with their errors to `out` (poses.json) and the error
+/// CDF beside it, and prints the result table.
+fn score(net: &GrlocNet, meta: &train::CheckpointMeta, items: &[Item], (backend, device): (BackendKind, &Device), out: &Path, title: &str) -> Result<()> {
     let start = Instant::now();
-    let poses = predict(&net, &items, &meta.norm, EVAL_BATCH, &device);
+    let poses = predict(net, items, &meta.norm, EVAL_BATCH, device);
     let per_frame_ms = start.elapsed().as_secs_f64() * 1e3 / items.len() as f64;
     let mut file = PosesFile { convention: synth::poses::CONVENTION.to_string(), poses: Vec::with_capacity(items.len()) };
     for (item, c2w) in items.iter().zip(&poses) {
@@ -156,14 +216,14 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         file.poses.push(e);
     }
     file.fill_errors();
-    synth::poses::write_poses(&args.out, &file)?;
+    synth::poses::write_poses(out, &file)?;
     let errors = file.errors();
     let summary = synth::poses::summarize(&errors);
     let label = format!("{} ({})", meta.net.variant.as_str(), meta.net.backbone_name);
     println!("{}", synth::poses::format_table(&[(label.as_str(), &summary)]));
-    println!("{} frames, {per_frame_ms:.1} ms per frame (batch {EVAL_BATCH}, {:?})", items.len(), args.backend);
-    let cdf = args.out.with_extension("cdf.png");
-    synth::plots::error_cdf_png(&cdf, &format!("{} {}", args.dataset.scene, label), &[(label.as_str(), errors)])?;
-    println!("wrote {} and {}", args.out.display(), cdf.display());
+    println!("{} frames, {per_frame_ms:.1} ms per frame (batch {EVAL_BATCH}, {backend:?})", items.len());
+    let cdf = out.with_extension("cdf.png");
+    synth::plots::error_cdf_png(&cdf, &format!("{title} {label}"), &[(label.as_str(), errors)])?;
+    println!("wrote {} and {}", out.display(), cdf.display());
     Ok(())
 }

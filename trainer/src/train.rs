@@ -364,6 +364,7 @@ fn run_key(args: &FitArgs) -> Result<String> {
 }
 
 fn load_sets(args: &FitArgs) -> Result<(Set, Option<Set>, SceneNorm)> {
+    synth::shard::manifest::check_training_shards(&args.shards)?;
     let real = data::load_samples(&args.shards, Domain::Real, args.verify)?;
     if real.is_empty() {
         bail!("{}: no real samples (the real training frames are required)", args.shards.display());

@@ -1,7 +1,8 @@
 //! `trainer fit` / `trainer eval` from the command line on a tiny procedural scene whose real
 //! frames are written into shards here (by `synth::shard`, not by `synth render`): training
 //! runs and resumes, eval's poses.json carries errors that agree with an independent
-//! computation from its poses, and bad input is named.
+//! computation from its poses, eval-shards agrees with eval on the same frames, and bad input
+//! is named.
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -107,6 +108,7 @@ fn fit_resumes_and_eval_writes_errors_that_agree_with_its_poses() {
         assert!(e.t_err_cm.unwrap().is_finite() && e.r_err_deg.unwrap().is_finite());
     }
     assert!(poses.with_extension("cdf.png").is_file());
+    eval_shards_scores_the_shards_as_eval_scores_the_split(&dir, &out, &scene, &shards);
     // `--weights raw` scores the last step's weights: other poses than the average's.
     let raw = dir.join("raw.json");
     let r = trainer(&["eval", "--checkpoint", &s(&out), "--scene", &s(&scene), "--split", "test", "--out", &s(&raw), "--weights", "raw"]);
@@ -126,6 +128,45 @@ fn fit_resumes_and_eval_writes_errors_that_agree_with_its_poses() {
     let log = String::from_utf8_lossy(&r.stderr);
     assert!(!r.status.success() && log.contains("checkpoint.json") && log.contains("not a trainer checkpoint"), "{log}");
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// `trainer eval-shards` on the training frames read from their shards gives the poses that
+/// `trainer eval --split train` gives from the scene's files; shards rendered around the test
+/// split are scored but not trained on.
+fn eval_shards_scores_the_shards_as_eval_scores_the_split(dir: &Path, run: &Path, scene: &Path, shards: &Path) {
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let from_split = dir.join("train.json");
+    let r = trainer(&["eval", "--checkpoint", &s(run), "--scene", &s(scene), "--split", "train", "--out", &s(&from_split)]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let from_shards = dir.join("shards.json");
+    let r = trainer(&["eval-shards", "--checkpoint", &s(run), "--shards", &s(shards), "--domain", "real", "--out", &s(&from_shards)]);
+    assert!(r.status.success() && String::from_utf8_lossy(&r.stdout).contains("median cm"), "{}", String::from_utf8_lossy(&r.stderr));
+    let (a, b) = (synth::poses::read_poses(&from_split).unwrap(), synth::poses::read_poses(&from_shards).unwrap());
+    assert_eq!(a.poses.len(), b.poses.len());
+    for (i, (x, y)) in a.poses.iter().zip(&b.poses).enumerate() {
+        assert_eq!(y.name, format!("real{i:04}"));
+        assert!(x.c2w.abs_diff_eq(y.c2w, 1e-9) && x.gt_c2w == y.gt_c2w, "{} against {}", x.name, y.name);
+        assert_eq!((x.t_err_cm, x.r_err_deg), (y.t_err_cm, y.r_err_deg));
+    }
+    assert!(from_shards.with_extension("cdf.png").is_file());
+    let none = dir.join("none.json");
+    let r = trainer(&["eval-shards", "--checkpoint", &s(run), "--shards", &s(shards), "--out", &s(&none)]);
+    assert!(!r.status.success() && String::from_utf8_lossy(&r.stderr).contains("no synthetic samples"), "{}", String::from_utf8_lossy(&r.stderr));
+    assert!(!none.exists());
+
+    let held_out = dir.join("held-out");
+    std::fs::create_dir_all(&held_out).unwrap();
+    std::fs::copy(shards.join(Domain::Real.shard_file(0)), held_out.join(Domain::Real.shard_file(0))).unwrap();
+    let mut m = synth::shard::manifest::read_manifest(shards).unwrap();
+    m.settings = serde_json::json!({ "around": "test" });
+    write_manifest(&held_out, &m).unwrap();
+    let r = trainer(&["eval-shards", "--checkpoint", &s(run), "--shards", &s(&held_out), "--domain", "real", "--out", &s(&dir.join("held.json"))]);
+    assert!(r.status.success() && String::from_utf8_lossy(&r.stderr).contains("of the test split"), "{}", String::from_utf8_lossy(&r.stderr));
+    let refit = dir.join("refit");
+    let r = trainer(&["fit", "--shards", &s(&held_out), "--out", &s(&refit), "--epochs", "1"]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(!r.status.success() && err.contains("manifest.json") && err.contains("around the test split"), "{err}");
+    assert!(!refit.join("checkpoint").exists());
 }
 
 #[test]
@@ -154,7 +195,7 @@ fn bad_inputs_are_named_and_write_nothing() {
 #[test]
 fn every_subcommand_parses_its_help() {
     // clap checks argument ids only when a command is built: a clash panics here, not in use.
-    for sub in ["fit", "eval", "bench", "ablate"] {
+    for sub in ["fit", "eval", "eval-shards", "bench", "ablate"] {
         let r = trainer(&[sub, "--help"]);
         assert!(r.status.success(), "trainer {sub} --help: {}", String::from_utf8_lossy(&r.stderr));
     }

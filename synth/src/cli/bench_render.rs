@@ -58,7 +58,7 @@ struct Report {
 pub fn run(args: &Args) -> Result<()> {
     let views = args.view.views.unwrap_or(DEFAULT_BENCH_VIEWS).max(1);
     let view = ViewArgs { views: Some(views + 1), ..args.view.clone() };
-    let setup = Setup::load(&args.dataset, &args.splat, &view, views + 1)?;
+    let setup = Setup::load(&args.dataset, &args.splat, &view, crate::dataset::Split::Train, views + 1)?;
     let renderer = Renderer::new(GpuContext::new(args.adapter.as_deref())?);
     let scene = renderer.upload(&setup.gaussians)?;
     let mut maker = SampleMaker::new(renderer, scene, setup.settings.grid, setup.settings.background);

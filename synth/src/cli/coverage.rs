@@ -122,6 +122,7 @@ pub fn run(args: &Args) -> Result<()> {
 
 /// The synthetic views' cameras (`[n]` camera-to-world) from the shards' sample descriptions.
 fn synthetic_cameras(dir: &Path) -> Result<Vec<DMat4>> {
+    crate::shard::manifest::check_training_shards(dir)?;
     let metas = load_metas(dir, Domain::Synthetic, false).with_context(|| format!("reading the synthetic shards in {}", dir.display()))?;
     Ok(metas.iter().map(|m| m.camera().c2w).collect())
 }

@@ -1,5 +1,6 @@
 //! `synth render`: the trainer's input. Renders, for every real training frame and every
-//! perturbed novel view, RGB (the real image for real frames), expected depth and the
+//! perturbed novel view (or, `--around test`, the test frames and views about them: shards
+//! for `trainer eval-shards`), RGB (the real image for real frames), expected depth and the
 //! ground-truth ray and point maps, into WebDataset shards in `--out`
 //! ([`crate::shard`]: `real-%06d.tar`, `synthetic-%06d.tar`, `manifest.json`) and writes
 //! `contact-sheet.png`.
@@ -45,6 +46,11 @@ pub struct Args {
     pub out: PathBuf,
     #[command(flatten)]
     pub view: ViewArgs,
+    /// The split whose frames are rendered and perturbed: `train` makes the training shards;
+    /// `test` makes evaluation shards for `trainer eval-shards` (the test photos, and
+    /// renders at, or with --trans/--rot near, the test poses), which `trainer fit` refuses.
+    #[arg(long, value_enum, default_value = "train")]
+    pub around: Split,
     /// Samples per shard file.
     #[arg(long, default_value_t = render::DEFAULT_SAMPLES_PER_SHARD)]
     pub samples_per_shard: usize,
@@ -62,7 +68,7 @@ pub struct Args {
 /// What every rendering command shares: sizes, view count and perturbation.
 #[derive(Clone, Debug, clap::Args)]
 pub struct ViewArgs {
-    /// Synthetic views [default: `render` 4 per real training frame, `bench-render` 24].
+    /// Synthetic views [default: `render` 4 per frame of the --around split, `bench-render` 24].
     #[arg(long)]
     pub views: Option<usize>,
     /// Stored image width.
@@ -84,7 +90,7 @@ pub struct ViewArgs {
     /// Rotation noise per axis, degrees [default: 10 for 7-Scenes and procedural, 4 for Cambridge].
     #[arg(long)]
     pub rot: Option<f64>,
-    /// Padding of the training cameras' box that perturbed centres are clamped to, metres
+    /// Padding of the source cameras' box (the --around split's) that perturbed centres are clamped to, metres
     /// [default: 0.2 for 7-Scenes and procedural, 1 for Cambridge].
     #[arg(long)]
     pub d_max: Option<f64>,
@@ -101,13 +107,13 @@ pub struct Setup {
 
 impl Setup {
     /// Loads the dataset and model and draws the poses; fails on any bad input.
-    pub fn load(dataset: &DatasetArgs, splat_path: &Path, view: &ViewArgs, samples_per_shard: usize) -> Result<Setup> {
+    pub fn load(dataset: &DatasetArgs, splat_path: &Path, view: &ViewArgs, around: Split, samples_per_shard: usize) -> Result<Setup> {
         let ds = dataset.open()?;
-        let train: &[Frame] = ds.frames(Split::Train);
-        if train.is_empty() {
-            bail!("{}: the scene has no training frames", ds.root.display());
+        let frames: &[Frame] = ds.frames(around);
+        if frames.is_empty() {
+            bail!("{}: the scene has no {around} frames", ds.root.display());
         }
-        for f in train {
+        for f in frames {
             f.camera.validate().map_err(|p| anyhow::anyhow!("{}: frame {}: {p}", ds.root.display(), f.name))?;
         }
         let perturb = PerturbConfig::for_layout(ds.layout).with(view.trans, view.rot, view.d_max);
@@ -118,12 +124,13 @@ impl Setup {
             width: view.width,
             height: view.height,
             grid: view.grid,
-            real_frames: train.len(),
-            views: view.views.unwrap_or(render::DEFAULT_VIEWS_PER_FRAME * train.len()),
+            real_frames: frames.len(),
+            views: view.views.unwrap_or(render::DEFAULT_VIEWS_PER_FRAME * frames.len()),
             seed: view.seed,
             perturb,
             samples_per_shard,
             background: [0.0; 3],
+            around,
         };
         settings.validate().map_err(anyhow::Error::msg)?;
         if !splat_path.is_file() {
@@ -134,9 +141,9 @@ impl Setup {
             bail!("{}: the splat model holds no Gaussians", splat_path.display());
         }
         let splat_sha256 = crate::shard::sha256_file(splat_path)?;
-        let c2w: Vec<_> = train.iter().map(|f| f.camera.c2w).collect();
+        let c2w: Vec<_> = frames.iter().map(|f| f.camera.c2w).collect();
         let poses = perturb::sample_poses(&c2w, settings.views, &perturb, settings.seed);
-        let plan = render::plan_shards(train.len(), settings.views, samples_per_shard);
+        let plan = render::plan_shards(frames.len(), settings.views, samples_per_shard);
         Ok(Setup { settings: RenderSettings { splat_sha256, ..settings }, dataset: ds, gaussians, poses, plan })
     }
 
@@ -147,10 +154,10 @@ impl Setup {
     /// The sample job of item `i` of `domain`.
     pub fn job(&self, domain: Domain, i: usize) -> ViewJob<'_> {
         let (w, h) = (self.settings.width, self.settings.height);
-        let train = self.dataset.frames(Split::Train);
+        let frames = self.dataset.frames(self.settings.around);
         match domain {
-            Domain::Real => ViewJob::real(i, &train[i], w, h),
-            Domain::Synthetic => ViewJob::synthetic(i, &self.poses[i], train, w, h),
+            Domain::Real => ViewJob::real(i, &frames[i], w, h),
+            Domain::Synthetic => ViewJob::synthetic(i, &self.poses[i], frames, w, h),
         }
     }
 }
@@ -278,7 +285,7 @@ pub fn run(args: &Args) -> Result<()> {
     if args.out.exists() && !args.out.is_dir() {
         bail!("{}: --out must be a folder", args.out.display());
     }
-    let setup = Setup::load(&args.dataset, &args.splat, &args.view, args.samples_per_shard)?;
+    let setup = Setup::load(&args.dataset, &args.splat, &args.view, args.around, args.samples_per_shard)?;
     let part = (args.num_shards > 1).then_some(Part { index: args.shard_index, count: args.num_shards });
     let settings = serde_json::to_value(&setup.settings)?;
     let dir = args.out.as_path();
@@ -289,8 +296,9 @@ pub fn run(args: &Args) -> Result<()> {
     m.shards.retain(|e| !todo.iter().any(|s| s.index == e.index));
     let views: usize = todo.iter().map(|s| s.items.len()).sum();
     eprintln!(
-        "{}: {} real + {} synthetic samples in {} shards; this run: {} of its {} shards ({views} views) at {}x{}, grid {}",
+        "{} ({} split): {} real + {} synthetic samples in {} shards; this run: {} of its {} shards ({views} views) at {}x{}, grid {}",
         setup.settings.scene,
+        setup.settings.around,
         setup.settings.real_frames,
         setup.settings.views,
         setup.plan.len(),

@@ -77,6 +77,7 @@ pub fn run(args: &Args) -> Result<()> {
 /// The shards' samples as descriptors and poses (real first, then synthetic), read one shard
 /// at a time so that the pixels of only one are held.
 fn database(args: &Args) -> Result<Database> {
+    crate::shard::manifest::check_training_shards(&args.shards)?;
     let domains: &[Domain] = if args.real_only { &[Domain::Real] } else { &[Domain::Real, Domain::Synthetic] };
     let mut rows: Vec<(TinyImage, String, glam::DMat4)> = Vec::new();
     for &d in domains {

@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use splat::camera::Camera;
 use splat::render::{GpuScene, RenderOptions, Renderer};
 
-use crate::dataset::{DepthMap, Frame, Layout};
+use crate::dataset::{DepthMap, Frame, Layout, Split};
 use crate::maps;
 use crate::perturb::{PerturbConfig, PerturbedPose};
 use crate::shard::{Domain, Sample, SampleMeta};
@@ -51,6 +51,20 @@ pub struct RenderSettings {
     pub perturb: PerturbConfig,
     pub samples_per_shard: usize,
     pub background: [f32; 3],
+    /// The split whose frames are the real samples and the sources of the perturbed views:
+    /// `train` for training shards, `test` for evaluation shards (`trainer eval-shards`),
+    /// which `trainer fit` refuses. Left out of the manifest when `train`, so a shard set
+    /// written before this field has the same settings and still resumes.
+    #[serde(default = "training_split", skip_serializing_if = "is_training_split")]
+    pub around: Split,
+}
+
+fn training_split() -> Split {
+    Split::Train
+}
+
+fn is_training_split(split: &Split) -> bool {
+    *split == Split::Train
 }
 
 impl RenderSettings {

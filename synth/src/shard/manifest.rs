@@ -9,8 +9,11 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use super::{Domain, ShardError};
+use crate::dataset::Split;
 
 pub const MANIFEST_FILE: &str = "manifest.json";
+/// The settings key of [`crate::render::RenderSettings::around`].
+pub const AROUND_SETTING: &str = "around";
 /// Format tag; a reader refuses another.
 pub const FORMAT: &str = "grloc-shards-v1";
 
@@ -157,6 +160,30 @@ pub fn read_manifest_file(path: &Path) -> Result<Manifest, ShardError> {
         check_file_name(path, &s.file)?;
     }
     Ok(m)
+}
+
+/// The split a shard set's frames and views come from (`synth render --around`); a set
+/// written before that setting existed holds training views.
+pub fn views_around(dir: &Path) -> Result<Split, ShardError> {
+    let path = dir.join(MANIFEST_FILE);
+    let m = read_manifest_file(&path)?;
+    match m.settings.get(AROUND_SETTING) {
+        None => Ok(Split::Train),
+        Some(v) => serde_json::from_value(v.clone()).map_err(|e| ShardError::manifest(&path, format!("settings.{AROUND_SETTING}: {e}"))),
+    }
+}
+
+/// Fails unless `dir` holds training shards: shards rendered `--around test` hold the test
+/// split's photos and poses, so training on them, or matching against them, would score the
+/// test set with itself.
+pub fn check_training_shards(dir: &Path) -> Result<(), ShardError> {
+    match views_around(dir)? {
+        Split::Train => Ok(()),
+        split => Err(ShardError::manifest(
+            &dir.join(MANIFEST_FILE),
+            format!("these shards were rendered around the {split} split (`synth render --around {split}`): they are for `trainer eval-shards`, not for training or as a database"),
+        )),
+    }
 }
 
 /// Writes `m` into `dir` under [`Manifest::file_name`] atomically (temporary name, fsync,

@@ -37,7 +37,7 @@ pub const MEMBER_SUFFIXES: [&str; 5] = ["json", "rgb.png", "depth.exr", "rays.ex
 pub const MAX_GRID: u32 = 1024;
 
 /// Which set a sample belongs to: a real training frame or a rendered novel view.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Domain {
     Real,

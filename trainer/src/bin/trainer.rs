@@ -16,6 +16,9 @@ enum Command {
     Fit(trainer::train::FitArgs),
     /// Poses for a dataset split from a checkpoint: poses.json, table, error CDF PNG.
     Eval(trainer::eval::EvalArgs),
+    /// Poses for the samples of a shard folder (`synth render --around test`: renders at the
+    /// test poses), scored as `eval` scores a split.
+    EvalShards(trainer::eval::EvalShardsArgs),
     /// The paper's ablation table on one scene: every variant trained and evaluated alike.
     Ablate(trainer::ablate::AblateArgs),
     /// Training-step time and batch-1 inference latency of a backbone on a backend.
@@ -27,6 +30,7 @@ fn main() -> ExitCode {
     let result = match &cli.command {
         Command::Fit(a) => trainer::train::run(a),
         Command::Eval(a) => trainer::eval::run(a),
+        Command::EvalShards(a) => trainer::eval::run_shards(a),
         Command::Bench(a) => trainer::bench::run(a),
         Command::Ablate(a) => trainer::ablate::run(a),
     };
