@@ -157,8 +157,28 @@ fn coverage_finds_the_nearest_trained_on_camera_and_scores_methods_by_it() {
     let refused = synth(&["coverage", "--scene", scene.to_str().unwrap(), &format!("T={}", wrong.display()), "--out", out2.to_str().unwrap()]);
     assert!(!refused.status.success());
     let e = String::from_utf8_lossy(&refused.stderr);
-    assert!(e.contains("train.json") && e.contains(&train[0].0) && e.contains("not in the scene's test split"), "{e}");
+    assert!(e.contains("train.json") && e.contains(&train[0].0) && e.contains("not among the frames scored"), "{e}");
     assert!(!out2.exists());
+
+    // `--queries`: the synthetic samples of another shard folder are scored instead, by key;
+    // one stands on a training camera (radius 0), one on test frame 1's pose.
+    let queries = dir.path().join("queries");
+    let on_train = shard_sample("synthetic-000000", Domain::Synthetic, train[3].1, &train[3].0, image::RgbImage::new(8, 6));
+    let on_test = shard_sample("synthetic-000001", Domain::Synthetic, test[1].1, &test[1].0, image::RgbImage::new(8, 6));
+    write_shard_set(&queries, &[], &[on_train, on_test]);
+    let keyed: Vec<serde_json::Value> = [("synthetic-000000", train[3].1), ("synthetic-000001", test[1].1)].iter().map(|(k, p)| serde_json::json!({"name": k, "c2w": splat::camera::mat4_to_rows(&off(p))})).collect();
+    let method = dir.path().join("keyed.json");
+    std::fs::write(&method, serde_json::json!({"convention": "opencv_c2w", "poses": keyed}).to_string()).unwrap();
+    let out3 = dir.path().join("queries.md");
+    let run = synth(&["coverage", "--scene", scene.to_str().unwrap(), "--queries", queries.to_str().unwrap(), &format!("M={}", method.display()), "--out", out3.to_str().unwrap()]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(String::from_utf8_lossy(&run.stdout).contains("| M | 2 | 10.000 | 0.000 |"), "{}", String::from_utf8_lossy(&run.stdout));
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out3.with_extension("json")).unwrap()).unwrap();
+    let frames = report["frames"].as_array().unwrap();
+    assert_eq!((frames[0]["name"].as_str(), frames[1]["name"].as_str()), (Some("synthetic-000000"), Some("synthetic-000001")));
+    assert!(frames[0]["real"]["t_cm"].as_f64().unwrap() < 1e-9 && frames[0]["real"]["r_deg"].as_f64().unwrap() < 1e-3);
+    let (t, r) = nearest(&test[1].1);
+    assert!((frames[1]["real"]["t_cm"].as_f64().unwrap() - t).abs() < 1e-6 && (frames[1]["real"]["r_deg"].as_f64().unwrap() - r).abs() < 1e-6);
 }
 
 /// A 40x30 procedural scene of `frames` frames per path under `dir/scene`.

@@ -31,6 +31,11 @@ pub struct Args {
     /// Shard folder of `synth render`: its synthetic views join the trained-on cameras.
     #[arg(long)]
     pub shards: Option<PathBuf>,
+    /// Score the synthetic samples of this shard folder instead of the test split (held-out
+    /// views, or renders `--around test`); methods are `trainer eval-shards` poses, named by
+    /// sample key.
+    #[arg(long)]
+    pub queries: Option<PathBuf>,
     /// `METHOD=poses.json` estimates of the test frames, scored by coverage bin.
     #[arg(value_parser = parse_method)]
     pub methods: Vec<(String, PathBuf)>,
@@ -97,9 +102,12 @@ struct Report {
 
 pub fn run(args: &Args) -> Result<()> {
     let dataset = args.dataset.open()?;
-    let test: Vec<(String, DMat4)> = dataset.frames(Split::Test).iter().map(|f| (f.name.clone(), f.camera.c2w)).collect();
+    let test: Vec<(String, DMat4)> = match &args.queries {
+        Some(dir) => query_cameras(dir)?,
+        None => dataset.frames(Split::Test).iter().map(|f| (f.name.clone(), f.camera.c2w)).collect(),
+    };
     if test.is_empty() {
-        bail!("{}: the test split has no frames to score", dataset.root.display());
+        bail!("{}: no frames to score", args.queries.as_deref().unwrap_or(&dataset.root).display());
     }
     let real: Vec<DMat4> = dataset.frames(Split::Train).iter().map(|f| f.camera.c2w).collect();
     if real.is_empty() {
@@ -127,6 +135,13 @@ fn synthetic_cameras(dir: &Path) -> Result<Vec<DMat4>> {
     Ok(metas.iter().map(|m| m.camera().c2w).collect())
 }
 
+/// The query samples (`[n]` sample key, camera-to-world): the synthetic views of `dir`.
+fn query_cameras(dir: &Path) -> Result<Vec<(String, DMat4)>> {
+    let read = |reader: crate::shard::ShardReader| reader.keys_and_metas();
+    let rows = crate::shard::load_each_shard(dir, Domain::Synthetic, false, read).with_context(|| format!("reading the query shards in {}", dir.display()))?;
+    Ok(rows.into_iter().map(|(key, m)| (key, m.camera().c2w)).collect())
+}
+
 /// Each test frame's nearest real training camera, and nearest of real + synthetic.
 fn frame_coverage(test: &[(String, DMat4)], real: &[DMat4], synthetic: &[DMat4], with_synthetic: bool) -> Vec<FrameCoverage> {
     let all: Vec<DMat4> = real.iter().chain(synthetic).copied().collect();
@@ -145,7 +160,7 @@ fn frame_coverage(test: &[(String, DMat4)], real: &[DMat4], synthetic: &[DMat4],
 fn method_errors(path: &Path, test: &[(String, DMat4)]) -> Result<Vec<Option<(f64, f64)>>> {
     let poses = read_poses(path)?;
     if let Some(p) = poses.poses.iter().find(|p| !test.iter().any(|(n, _)| *n == p.name)) {
-        bail!("{}: frame {} is not in the scene's test split (another scene or split?)", path.display(), p.name);
+        bail!("{}: frame {} is not among the frames scored (the scene's test split, or the --queries samples; another scene or split?)", path.display(), p.name);
     }
     let errors: Vec<Option<(f64, f64)>> = test.iter().map(|(name, gt)| poses.get(name).map(|p| pose_error(&p.c2w, gt))).collect();
     if errors.iter().all(Option::is_none) {

@@ -76,12 +76,17 @@ impl ShardReader {
     }
 
     /// The remaining samples' descriptions (`KEY.json`) without reading their pixels.
-    pub fn metas(mut self) -> Result<Vec<SampleMeta>, ShardError> {
+    pub fn metas(self) -> Result<Vec<SampleMeta>, ShardError> {
+        Ok(self.keys_and_metas()?.into_iter().map(|(_, m)| m).collect())
+    }
+
+    /// The remaining samples' keys and descriptions, without reading their pixels.
+    pub fn keys_and_metas(mut self) -> Result<Vec<(String, SampleMeta)>, ShardError> {
         let rest: Vec<SampleIndex> = self.samples.by_ref().collect();
-        rest.iter()
+        rest.into_iter()
             .map(|s| {
                 let json = self.read_member(s.members[0].as_ref().expect("indexed samples are complete"))?;
-                codec::decode_meta(&self.path, &s.key, &json)
+                Ok((s.key.clone(), codec::decode_meta(&self.path, &s.key, &json)?))
             })
             .collect()
     }
