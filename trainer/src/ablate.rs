@@ -137,7 +137,12 @@ fn train_and_score(args: &AblateArgs, label: &str, variant: Variant, backbone: &
     eprintln!("== {label}: trainer fit --variant {} --backbone {backbone}{}{seed_note}", variant.as_str(), if no_da { " --no-da" } else { "" });
     train::run(&fit)?;
     let poses = out.join("poses.json");
-    let eval_args = EvalArgs { checkpoint: out.clone(), dataset: args.dataset.clone(), split: SplitArg::Test, out: poses.clone(), backend: args.fit.backend, weights: eval::WeightsArg::Ema };
+    let eval_args = EvalArgs {
+        network: eval::NetworkArgs { checkpoint: out.clone(), backend: args.fit.backend, weights: eval::WeightsArg::Ema },
+        dataset: args.dataset.clone(),
+        split: SplitArg::Test,
+        out: poses.clone(),
+    };
     eval::run(&eval_args)?;
     let file = synth::poses::read_poses(&poses)?;
     let s: ErrorSummary = synth::poses::summarize(&file.errors());

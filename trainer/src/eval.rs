@@ -24,18 +24,12 @@ use crate::train;
 /// Batch size of inference.
 pub const EVAL_BATCH: usize = 8;
 
+/// The network a scoring command loads: which checkpoint, which of its weights, on what.
 #[derive(Clone, Debug, clap::Args)]
-pub struct EvalArgs {
+pub struct NetworkArgs {
     /// `trainer fit`'s output folder (or its `checkpoint/` folder).
     #[arg(long)]
     pub checkpoint: PathBuf,
-    #[command(flatten)]
-    pub dataset: DatasetArgs,
-    #[arg(long, value_enum, default_value = "test")]
-    pub split: SplitArg,
-    /// poses.json to write.
-    #[arg(long)]
-    pub out: PathBuf,
     #[arg(long, value_enum, default_value = "flex")]
     pub backend: BackendKind,
     /// Which weights to evaluate: the weight average when the checkpoint kept one (`ema`), or
@@ -45,10 +39,22 @@ pub struct EvalArgs {
 }
 
 #[derive(Clone, Debug, clap::Args)]
-pub struct EvalShardsArgs {
-    /// `trainer fit`'s output folder (or its `checkpoint/` folder).
+pub struct EvalArgs {
+    #[command(flatten)]
+    pub network: NetworkArgs,
+    #[command(flatten)]
+    pub dataset: DatasetArgs,
+    #[arg(long, value_enum, default_value = "test")]
+    pub split: SplitArg,
+    /// poses.json to write.
     #[arg(long)]
-    pub checkpoint: PathBuf,
+    pub out: PathBuf,
+}
+
+#[derive(Clone, Debug, clap::Args)]
+pub struct EvalShardsArgs {
+    #[command(flatten)]
+    pub network: NetworkArgs,
     /// Shard folder whose samples are scored (`synth render --around test`: the test photos
     /// and renders at or near the test poses).
     #[arg(long)]
@@ -59,10 +65,6 @@ pub struct EvalShardsArgs {
     /// poses.json to write (frames named by sample key).
     #[arg(long)]
     pub out: PathBuf,
-    #[arg(long, value_enum, default_value = "flex")]
-    pub backend: BackendKind,
-    #[arg(long, value_enum, default_value = "ema")]
-    pub weights: WeightsArg,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -173,32 +175,32 @@ fn pose_matrix(r: &DMat3, t: glam::DVec3) -> DMat4 {
 }
 
 pub fn run(args: &EvalArgs) -> Result<()> {
-    let (net, meta, device) = load_checkpoint(&args.checkpoint, args.weights, args.backend)?;
+    let (net, meta, device) = load_checkpoint(&args.network)?;
     let dataset = args.dataset.open()?;
     let items = frames_items(&dataset, args.split.split(), &meta.net, &meta.norm)?;
     if items.is_empty() {
         bail!("{}: the {:?} split has no frames", args.dataset.scene, args.split);
     }
-    score(&net, &meta, &items, (args.backend, &device), &args.out, &args.dataset.scene)
+    score(&net, &meta, &items, (args.network.backend, &device), &args.out, &args.dataset.scene)
 }
 
 pub fn run_shards(args: &EvalShardsArgs) -> Result<()> {
     let around = synth::shard::manifest::views_around(&args.shards)?;
-    let (net, meta, device) = load_checkpoint(&args.checkpoint, args.weights, args.backend)?;
+    let (net, meta, device) = load_checkpoint(&args.network)?;
     let items = shard_items(&args.shards, args.domain, &meta.net, &meta.norm)?;
     if items.is_empty() {
         bail!("{}: no {} samples", args.shards.display(), args.domain);
     }
     eprintln!("{}: {} {} samples of the {around} split", args.shards.display(), items.len(), args.domain);
-    score(&net, &meta, &items, (args.backend, &device), &args.out, &format!("{} {}", args.shards.display(), args.domain))
+    score(&net, &meta, &items, (args.network.backend, &device), &args.out, &format!("{} {}", args.shards.display(), args.domain))
 }
 
-/// The network of a checkpoint (the weights chosen by `weights`) and its metadata.
-fn load_checkpoint(path: &Path, weights: WeightsArg, backend: BackendKind) -> Result<(GrlocNet, train::CheckpointMeta, Device)> {
-    let dir = resolve_checkpoint(path)?;
+/// The network of a checkpoint (the weights `args` choose), its metadata and the device.
+fn load_checkpoint(args: &NetworkArgs) -> Result<(GrlocNet, train::CheckpointMeta, Device)> {
+    let dir = resolve_checkpoint(&args.checkpoint)?;
     let meta = train::read_meta(&dir)?;
-    let device = backend.device().map_err(anyhow::Error::msg)?;
-    let (net, weights_file) = load_eval_model(&dir, &meta, weights, &device)?;
+    let device = args.backend.device().map_err(anyhow::Error::msg)?;
+    let (net, weights_file) = load_eval_model(&dir, &meta, args.weights, &device)?;
     eprintln!("weights: {}", weights_file.display());
     Ok((net, meta, device))
 }
