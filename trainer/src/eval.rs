@@ -138,7 +138,11 @@ fn item_at_net_size(name: &str, domain: Domain, rgb: image::RgbImage, camera: &C
 /// The `domain` samples of a shard folder as items at the network's input size, one shard's
 /// pixels held at a time.
 pub fn shard_items(dir: &Path, domain: Domain, net: &NetConfig, norm: &SceneNorm) -> Result<Vec<Item>> {
-    let read = |reader: ShardReader| reader.map(|s| s.map(|s| item_at_net_size(&s.key, domain, s.rgb.clone(), &s.meta.camera(), net, norm))).collect();
+    let item = |s: synth::shard::Sample| {
+        let camera = s.meta.camera();
+        item_at_net_size(&s.key, domain, s.rgb, &camera, net, norm)
+    };
+    let read = |reader: ShardReader| reader.map(|s| s.map(item)).collect();
     load_each_shard(dir, domain, false, read).with_context(|| format!("reading the {domain} shards in {}", dir.display()))
 }
 
@@ -175,57 +179,67 @@ fn pose_matrix(r: &DMat3, t: glam::DVec3) -> DMat4 {
 }
 
 pub fn run(args: &EvalArgs) -> Result<()> {
-    let (net, meta, device) = load_checkpoint(&args.network)?;
+    let network = load_network(&args.network)?;
     let dataset = args.dataset.open()?;
-    let items = frames_items(&dataset, args.split.split(), &meta.net, &meta.norm)?;
+    let items = frames_items(&dataset, args.split.split(), &network.meta.net, &network.meta.norm)?;
     if items.is_empty() {
         bail!("{}: the {:?} split has no frames", args.dataset.scene, args.split);
     }
-    score(&net, &meta, &items, (args.network.backend, &device), &args.out, &args.dataset.scene)
+    network.score(&items, &args.out, &args.dataset.scene)
 }
 
 pub fn run_shards(args: &EvalShardsArgs) -> Result<()> {
     let around = synth::shard::manifest::views_around(&args.shards)?;
-    let (net, meta, device) = load_checkpoint(&args.network)?;
-    let items = shard_items(&args.shards, args.domain, &meta.net, &meta.norm)?;
+    let network = load_network(&args.network)?;
+    let items = shard_items(&args.shards, args.domain, &network.meta.net, &network.meta.norm)?;
     if items.is_empty() {
         bail!("{}: no {} samples", args.shards.display(), args.domain);
     }
     eprintln!("{}: {} {} samples of the {around} split", args.shards.display(), items.len(), args.domain);
-    score(&net, &meta, &items, (args.network.backend, &device), &args.out, &format!("{} {}", args.shards.display(), args.domain))
+    network.score(&items, &args.out, &format!("{} {}", args.shards.display(), args.domain))
 }
 
-/// The network of a checkpoint (the weights `args` choose), its metadata and the device.
-fn load_checkpoint(args: &NetworkArgs) -> Result<(GrlocNet, train::CheckpointMeta, Device)> {
+/// A checkpoint's network (the weights [`NetworkArgs::weights`] choose) on its device.
+struct LoadedNetwork {
+    net: GrlocNet,
+    meta: train::CheckpointMeta,
+    backend: BackendKind,
+    device: Device,
+}
+
+fn load_network(args: &NetworkArgs) -> Result<LoadedNetwork> {
     let dir = resolve_checkpoint(&args.checkpoint)?;
     let meta = train::read_meta(&dir)?;
     let device = args.backend.device().map_err(anyhow::Error::msg)?;
     let (net, weights_file) = load_eval_model(&dir, &meta, args.weights, &device)?;
     eprintln!("weights: {}", weights_file.display());
-    Ok((net, meta, device))
+    Ok(LoadedNetwork { net, meta, backend: args.backend, device })
 }
 
-/// Predicts `items`' poses, writes them with their errors to `out` (poses.json) and the error
-/// CDF beside it, and prints the result table.
-fn score(net: &GrlocNet, meta: &train::CheckpointMeta, items: &[Item], (backend, device): (BackendKind, &Device), out: &Path, title: &str) -> Result<()> {
-    let start = Instant::now();
-    let poses = predict(net, items, &meta.norm, EVAL_BATCH, device);
-    let per_frame_ms = start.elapsed().as_secs_f64() * 1e3 / items.len() as f64;
-    let mut file = PosesFile { convention: synth::poses::CONVENTION.to_string(), poses: Vec::with_capacity(items.len()) };
-    for (item, c2w) in items.iter().zip(&poses) {
-        let mut e = PoseEntry::new(item.name.clone(), *c2w);
-        e.gt_c2w = Some(item.camera.c2w);
-        file.poses.push(e);
+impl LoadedNetwork {
+    /// Predicts `items`' poses, writes them with their errors to `out` (poses.json) and the
+    /// error CDF beside it, and prints the result table.
+    fn score(&self, items: &[Item], out: &Path, title: &str) -> Result<()> {
+        let (meta, backend) = (&self.meta, self.backend);
+        let start = Instant::now();
+        let poses = predict(&self.net, items, &meta.norm, EVAL_BATCH, &self.device);
+        let per_frame_ms = start.elapsed().as_secs_f64() * 1e3 / items.len() as f64;
+        let mut file = PosesFile { convention: synth::poses::CONVENTION.to_string(), poses: Vec::with_capacity(items.len()) };
+        for (item, c2w) in items.iter().zip(&poses) {
+            let mut e = PoseEntry::new(item.name.clone(), *c2w);
+            e.gt_c2w = Some(item.camera.c2w);
+            file.poses.push(e);
+        }
+        file.fill_errors();
+        synth::poses::write_poses(out, &file)?;
+        let errors = file.errors();
+        let summary = synth::poses::summarize(&errors);
+        let label = format!("{} ({})", meta.net.variant.as_str(), meta.net.backbone_name);
+        println!("{}", synth::poses::format_table(&[(label.as_str(), &summary)]));
+        println!("{} frames, {per_frame_ms:.1} ms per frame (batch {EVAL_BATCH}, {backend:?})", items.len());
+        let cdf = out.with_extension("cdf.png");
+        synth::plots::error_cdf_png(&cdf, &format!("{title} {label}"), &[(label.as_str(), errors)])?;
+        println!("wrote {} and {}", out.display(), cdf.display());
+        Ok(())
     }
-    file.fill_errors();
-    synth::poses::write_poses(out, &file)?;
-    let errors = file.errors();
-    let summary = synth::poses::summarize(&errors);
-    let label = format!("{} ({})", meta.net.variant.as_str(), meta.net.backbone_name);
-    println!("{}", synth::poses::format_table(&[(label.as_str(), &summary)]));
-    println!("{} frames, {per_frame_ms:.1} ms per frame (batch {EVAL_BATCH}, {backend:?})", items.len());
-    let cdf = out.with_extension("cdf.png");
-    synth::plots::error_cdf_png(&cdf, &format!("{title} {label}"), &[(label.as_str(), errors)])?;
-    println!("wrote {} and {}", out.display(), cdf.display());
-    Ok(())
 }
