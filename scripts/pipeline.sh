@@ -9,7 +9,9 @@
 #
 # Stages: [make the procedural scene] -> synth init -> synth fit -> synth render (real frames +
 # perturbed views into shards) -> trainer fit (GRLoc) -> trainer eval (test split) -> refine
-# (GRLoc_ref) -> result table (`<run>/results.md`, per-stage seconds in `<run>/timings.tsv`).
+# (GRLoc_ref) -> result table (`<run>/results.md`, per-stage seconds in `<run>/timings.tsv`) ->
+# where the error comes from (`<run>/gap.md`: the network scored on sets from its own training
+# data out to the test photos; GAP=0 skips it).
 #
 # Every size and budget below is an environment variable with its default written once here.
 # The procedural defaults are sized for a 2-core CPU machine with lavapipe; a dataset scene
@@ -26,7 +28,7 @@ while [ $# -gt 0 ]; do
     --scene) scene="$2"; shift 2 ;;
     --data-root) data_root="$2"; shift 2 ;;
     --run) run="$2"; shift 2 ;;
-    -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,19p' "$0"; exit 0 ;;
     *) echo "pipeline: unknown argument $1 (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -57,6 +59,9 @@ fi
 # fusion necks this run's network starts from (`trainer fit --init-from`; BENCHMARKS.md, trainer,
 # "Session 21" and "Session 22"). The stage reruns when the path changes; the trainer's own run
 # key holds the network's content, so a retrained source restarts that stage's checkpoint.
+# The gap table's held-out views: GAP_VIEWS drawn as the training views but with another
+# perturbation seed (BENCHMARKS.md, trainer, "Session 24").
+: "${GAP:=1}" "${GAP_VIEWS:=$((RENDER_VIEWS / 4))}" "${GAP_SEED:=7}"
 # Evaluate and refine on the whole test set (RAP, DSAC*, ACE do): medians of 25 frames moved
 # by tens of centimetres between runs.
 : "${EVAL_STRIDE:=1}"
@@ -112,6 +117,33 @@ stage() {
   printf '%s\n' "$want" >"$marker"
 }
 
+# Where the network's error comes from: scored from the data it trained on outward (its training
+# photos, its synthetic views, views drawn the same way but not trained on, renders at the test
+# poses, the test photos). A small step from the renders at the test poses to the photos is the
+# photos' domain; a large one from the trained-on views to the held-out ones is coverage (more
+# views, `RENDER_VIEWS`, help; BENCHMARKS.md, trainer, "Session 24").
+gap_stages() {
+  local gap="$run/gap" n_test
+  n_test=$("$bin/synth" info "${scene_args[@]}" | awk '$1 == "test" && $3 == "frames" {print $2}')
+  [ -n "$n_test" ] || { echo "pipeline: synth info printed no test frame count" >&2; exit 1; }
+  local render=("$bin/synth" render "${scene_args[@]}" --splat "$run/fit/scene.ply"
+    --width "$RENDER_WIDTH" --height "$RENDER_HEIGHT")
+  stage gap-render-test "$gap/at-test" "${render[@]}" --out "$gap/at-test" --around test \
+    --views "$n_test" --trans 0 --rot 0
+  stage gap-render-heldout "$gap/heldout" "${render[@]}" --out "$gap/heldout" \
+    --views "$GAP_VIEWS" --seed "$GAP_SEED"
+  local rows=() set shards domain
+  for set in training-photos:heldout:real trained-views:shards:synthetic \
+    heldout-views:heldout:synthetic renders-at-test:at-test:synthetic test-photos:at-test:real; do
+    IFS=: read -r set shards domain <<<"$set"
+    [ "$shards" = shards ] && shards="$run/shards" || shards="$gap/$shards"
+    stage "gap-$set" "$gap/$set.json" "$bin/trainer" eval-shards --checkpoint "$run/grloc" \
+      --shards "$shards" --domain "$domain" --out "$gap/$set.json"
+    rows+=("$set=$gap/$set.json")
+  done
+  "$bin/synth" compare "${rows[@]}" --out "$run/gap.md"
+}
+
 if [ "$scene" = procedural ]; then
   scene_dir="$run/scene"
   stage make-scene "$scene_dir" "$bin/synth" make-scene --out "$scene_dir" \
@@ -141,6 +173,7 @@ stage refine "$run/grloc/refined.json" "$bin/refine" --init "$run/grloc/poses.js
   "${scene_args[@]}" --test-stride "$EVAL_STRIDE" --out "$run/grloc/refined.json"
 
 "$bin/synth" compare "GRLoc=$run/grloc/poses.json" "GRLoc_ref=$run/grloc/refined.json" --out "$run/results.md"
+if [ "$GAP" = 1 ]; then gap_stages; fi
 echo "stage seconds ($timings):"
 column -t "$timings" 2>/dev/null || cat "$timings"
 echo "done: $run (model $run/fit/scene.ply, shards $run/shards, network $run/grloc, results $run/results.md)"

@@ -30,7 +30,13 @@ const TINY: &[(&str, &str)] = &[
     ("TRAIN_MAX_SYNTHETIC", "8"),
     ("EVAL_STRIDE", "3"),
 ];
-const STAGES: &[&str] = &["make-scene", "init", "fit", "render", "trainer-fit", "trainer-eval", "refine"];
+/// The gap table's sets, in its order (`scripts/pipeline.sh`, `gap_stages`).
+const GAP_SETS: &[&str] = &["training-photos", "trained-views", "heldout-views", "renders-at-test", "test-photos"];
+const STAGES: &[&str] = &[
+    "make-scene", "init", "fit", "render", "trainer-fit", "trainer-eval", "refine",
+    "gap-render-test", "gap-render-heldout",
+    "gap-training-photos", "gap-trained-views", "gap-heldout-views", "gap-renders-at-test", "gap-test-photos",
+];
 
 /// `target/<profile>`, where cargo put the workspace binaries.
 fn bin_dir() -> PathBuf {
@@ -140,10 +146,34 @@ fn check_outputs(run: &Path) {
     }
     assert!(std::fs::read_to_string(run.join("results.md")).unwrap().contains("| GRLoc_ref |"));
     png(&run.join("results.cdf.png"));
+    check_gap(run, &net, ds.frames(synth::dataset::Split::Train).len(), test_frames);
     let timings = std::fs::read_to_string(run.join("timings.tsv")).unwrap();
     for s in STAGES {
         assert!(timings.lines().any(|l| l.split('\t').next() == Some(s)), "{s} missing from timings.tsv:\n{timings}");
     }
+}
+
+/// The gap table: one row per set, each the summary of its own poses file, which holds one
+/// entry per sample of the set (TINY: 8 trained-on views, GAP_VIEWS = 8 / 4 held-out ones).
+/// The test photos, read from the evaluation shards, score exactly as `trainer eval` scored
+/// them from the dataset (`net`: every 3rd test frame).
+fn check_gap(run: &Path, net: &synth::poses::PosesFile, train_frames: usize, test_frames: usize) {
+    let rows = json(&run.join("gap.json"));
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), GAP_SETS.len());
+    for ((row, set), n) in rows.iter().zip(GAP_SETS).zip([train_frames, 8, 2, test_frames, test_frames]) {
+        assert_eq!(row["method"], *set);
+        let errors = read_poses(&run.join("gap").join(format!("{set}.json"))).unwrap().errors();
+        assert_eq!(errors.len(), n, "{set}");
+        let t = row["median_t_cm"].as_f64().unwrap();
+        assert!((t - summarize(&errors).median_t_cm).abs() < 1e-9, "{row}");
+    }
+    let photos = read_poses(&run.join("gap/test-photos.json")).unwrap();
+    for (i, x) in net.poses.iter().enumerate() {
+        let y = &photos.poses[3 * i];
+        assert!(x.c2w.abs_diff_eq(y.c2w, 1e-9) && x.gt_c2w == y.gt_c2w, "{} against {}", x.name, y.name);
+    }
+    assert!(std::fs::read_to_string(run.join("gap.md")).unwrap().contains("| renders-at-test |"));
 }
 
 #[test]
@@ -190,10 +220,13 @@ fn pipeline_end_to_end_on_a_tiny_procedural_scene() {
     use std::os::unix::fs::PermissionsExt;
     std::fs::set_permissions(rebuilt.join("refine"), std::fs::Permissions::from_mode(0o755)).unwrap();
     let log = pipeline_with(&run, &[("EVAL_STRIDE", "2"), ("GRLOC_BIN", rebuilt.to_str().unwrap())]);
-    for s in &STAGES[..STAGES.len() - 1] {
+    let (reused, rerun) = STAGES.split_at(STAGES.iter().position(|s| *s == "refine").unwrap());
+    for s in reused {
         assert!(log.contains(&format!("== {s}: done in an earlier run")), "{s} reran:\n{log}");
     }
-    assert!(log.contains("== refine: its settings, its program or an earlier stage changed"), "refine was not rerun:\n{log}");
+    for s in rerun {
+        assert!(log.contains(&format!("== {s}: its settings, its program or an earlier stage changed")), "{s} was not rerun:\n{log}");
+    }
 
     // TRAIN_INIT_FROM starts the network from another run's backbones (a copy of this one's
     // network: the stage empties its own folder first): the fit and render are reused, the
