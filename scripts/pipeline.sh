@@ -133,7 +133,7 @@ gap_stages() {
   stage gap-render-heldout "$gap/heldout" "${render[@]}" --out "$gap/heldout" \
     --views "$GAP_VIEWS" --seed "$GAP_SEED"
   local rows=() set shards domain
-  for set in training-photos:heldout:real trained-views:shards:synthetic \
+  for set in training-photos:shards:real trained-views:shards:synthetic \
     heldout-views:heldout:synthetic renders-at-test:at-test:synthetic test-photos:at-test:real; do
     IFS=: read -r set shards domain <<<"$set"
     [ "$shards" = shards ] && shards="$run/shards" || shards="$gap/$shards"

@@ -153,15 +153,20 @@ fn check_outputs(run: &Path) {
     }
 }
 
+/// `TINY`'s value of `key`.
+fn tiny(key: &str) -> usize {
+    TINY.iter().find(|(k, _)| *k == key).unwrap().1.parse().unwrap()
+}
+
 /// The gap table: one row per set, each the summary of its own poses file, which holds one
-/// entry per sample of the set (TINY: 8 trained-on views, GAP_VIEWS = 8 / 4 held-out ones).
+/// entry per sample of the set (the script's default GAP_VIEWS: RENDER_VIEWS / 4 held-out views).
 /// The test photos, read from the evaluation shards, score exactly as `trainer eval` scored
 /// them from the dataset (`net`: every 3rd test frame).
 fn check_gap(run: &Path, net: &synth::poses::PosesFile, train_frames: usize, test_frames: usize) {
     let rows = json(&run.join("gap.json"));
     let rows = rows.as_array().unwrap();
     assert_eq!(rows.len(), GAP_SETS.len());
-    for ((row, set), n) in rows.iter().zip(GAP_SETS).zip([train_frames, 8, 2, test_frames, test_frames]) {
+    for ((row, set), n) in rows.iter().zip(GAP_SETS).zip([train_frames, tiny("RENDER_VIEWS"), tiny("RENDER_VIEWS") / 4, test_frames, test_frames]) {
         assert_eq!(row["method"], *set);
         let errors = read_poses(&run.join("gap").join(format!("{set}.json"))).unwrap().errors();
         assert_eq!(errors.len(), n, "{set}");
