@@ -141,7 +141,7 @@ gap_stages() {
       --shards "$shards" --domain "$domain" --out "$gap/$set.json"
     rows+=("$set=$gap/$set.json")
   done
-  "$bin/synth" compare "${rows[@]}" --out "$run/gap.md"
+  "$bin/synth" compare "${rows[@]}" --axes --out "$run/gap.md"
 }
 
 if [ "$scene" = procedural ]; then

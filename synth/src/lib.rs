@@ -6,7 +6,9 @@
 //! [`perturb`], [`maps`], [`render`] and [`shard`] turn a fitted splat model into the
 //! trainer's input: perturbed novel views with ground-truth ray and point maps in WebDataset
 //! shards. [`coverage`] measures how near a
-//! test frame stands to the cameras trained on; [`retrieval`] is the image-retrieval baseline. [`cli`] holds one module per `synth` subcommand.
+//! test frame stands to the cameras trained on; [`retrieval`] is the image-retrieval baseline. [`poses`] reads and scores poses.json files, and
+//! [`axes`] splits their errors into the camera's axes. [`cli`] holds one module per `synth` subcommand.
+pub mod axes;
 pub mod cli;
 pub mod coverage;
 pub mod dataset;

@@ -1,5 +1,5 @@
-//! PNG charts with `plotters` (bitmap backend only): error CDFs for pose estimates and line
-//! charts for training curves.
+//! PNG charts with `plotters` (bitmap backend only): error CDFs for pose estimates, line
+//! charts for training curves, bar pairs for ablations and scatter plots (the slide-yaw coupling).
 //!
 //! Text goes through plotters' pure-Rust `ab_glyph` font path, so the crate builds without
 //! fontconfig or freetype. The font file is looked up at run time: `$GRLOC_FONT` if set, else the
@@ -256,6 +256,70 @@ fn tick_label(v: &f64) -> String {
     let decimals = (TICK_DIGITS - 1 - magnitude).max(0) as usize;
     let s = format!("{v:.decimals$}");
     if s.contains('.') { s.trim_end_matches('0').trim_end_matches('.').to_string() } else { s }
+}
+
+/// Size of a scatter-plot PNG.
+pub const SCATTER_SIZE: (u32, u32) = (800, 700);
+/// Radius of a scatter point, pixels.
+const SCATTER_POINT_PX: u32 = 3;
+/// Quantile of |value| that bounds each scatter axis (the few points beyond it are drawn at the
+/// edge), so that outliers do not squash the rest.
+const SCATTER_RANGE_QUANTILE: f64 = 0.95;
+
+/// A scatter plot of `series` (`(name, [(x, y)])`), one colour per series, axes centred on 0.
+pub fn scatter_png(path: &Path, title: &str, x_label: &str, y_label: &str, series: &[(&str, Vec<(f64, f64)>)]) -> Result<()> {
+    let finite = |p: &&(f64, f64)| p.0.is_finite() && p.1.is_finite();
+    let xs: Vec<f64> = series.iter().flat_map(|(_, s)| s.iter().filter(finite).map(|p| p.0.abs())).collect();
+    let ys: Vec<f64> = series.iter().flat_map(|(_, s)| s.iter().filter(finite).map(|p| p.1.abs())).collect();
+    if xs.is_empty() {
+        bail!("{}: no finite points to plot", path.display());
+    }
+    let bound = |v: &[f64]| {
+        let b = quantile(v, SCATTER_RANGE_QUANTILE) * 1.1;
+        if b > 0.0 { b } else { 1.0 }
+    };
+    let (bx, by) = (bound(&xs), bound(&ys));
+    let text = font_available();
+    let (w, h) = SCATTER_SIZE;
+    let mut buf = vec![0u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(plot_err)?;
+        let mut builder = ChartBuilder::on(&root);
+        builder.margin(15);
+        if text {
+            builder.caption(title, ("sans-serif", 24)).x_label_area_size(40).y_label_area_size(60);
+        }
+        let mut chart = builder.build_cartesian_2d(-bx..bx, -by..by).map_err(plot_err)?;
+        let mut mesh = chart.configure_mesh();
+        if text {
+            mesh.x_desc(x_label).y_desc(y_label).x_label_formatter(&tick_label).y_label_formatter(&tick_label);
+        } else {
+            mesh.x_labels(0).y_labels(0);
+        }
+        mesh.draw().map_err(plot_err)?;
+        for (i, (name, s)) in series.iter().enumerate() {
+            let c = colour(i);
+            let pts: Vec<(f64, f64)> = s.iter().filter(finite).map(|p| (p.0.clamp(-bx, bx), p.1.clamp(-by, by))).collect();
+            let drawn = chart
+                .draw_series(pts.into_iter().map(|p| Circle::new(p, SCATTER_POINT_PX, c.mix(0.7).filled())))
+                .map_err(plot_err)?;
+            if text {
+                drawn.label(name.to_string()).legend(move |(x, y)| Circle::new((x + 10, y), SCATTER_POINT_PX, c.filled()));
+            }
+        }
+        if text && !series.is_empty() {
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperRight)
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .draw()
+                .map_err(plot_err)?;
+        }
+        root.present().map_err(plot_err)?;
+    }
+    save(path, buf, (w, h))
 }
 
 /// Size of a bar-chart PNG (two panels side by side).

@@ -1,5 +1,5 @@
 //! The `synth` binary: `make-scene` then `info` (text and JSON), a `fit` whose cap no adapter
-//! can bind, a fit's resume and `--restart`, the missing-dataset error, `coverage` and `retrieve`.
+//! can bind, a fit's resume and `--restart`, the missing-dataset error, `coverage`, `compare --axes` and `retrieve`.
 
 mod common;
 
@@ -287,4 +287,74 @@ fn retrieve_finds_a_frame_itself_and_gives_test_frames_database_poses() {
     let e = String::from_utf8_lossy(&run.stderr);
     assert!(e.contains("no-shards"), "{e}");
     assert!(!out.exists());
+}
+
+#[test]
+fn compare_axes_reads_an_orbit_and_a_forward_step_in_the_camera_axes() {
+    use glam::{DMat3, DMat4, DVec3};
+
+    let dir = TempDir::new("compare-axes");
+    let pose = |r: DMat3, c: DVec3| DMat4::from_cols(r.x_axis.extend(0.0), r.y_axis.extend(0.0), r.z_axis.extend(0.0), c.extend(1.0));
+    // Eight true cameras turned every which way, so that world and camera axes differ.
+    let truth: Vec<DMat4> = (0..8).map(|i| pose(DMat3::from_euler(glam::EulerRot::YXZ, 0.8 * i as f64, 0.1 * i as f64 - 0.3, 0.05 * i as f64), DVec3::new(0.3 * i as f64, -0.2, 1.0 - 0.1 * i as f64))).collect();
+    let write = |name: &str, est: &dyn Fn(usize, &DMat4) -> DMat4| {
+        let entries: Vec<serde_json::Value> = truth
+            .iter()
+            .enumerate()
+            .map(|(i, g)| serde_json::json!({"name": format!("f{i}"), "c2w": splat::camera::mat4_to_rows(&est(i, g)), "gt_c2w": splat::camera::mat4_to_rows(g)}))
+            .collect();
+        let path = dir.path().join(name);
+        std::fs::write(&path, serde_json::json!({"convention": "opencv_c2w", "poses": entries}).to_string()).unwrap();
+        path
+    };
+    // Orbit: frame i turned by phi_i = (i - 3.5) deg about the point 2 m ahead of it, kept in view.
+    let pivot_m = 2.0;
+    let phi = |i: usize| (i as f64 - 3.5).to_radians();
+    let orbit = write("orbit.json", &|i, g| {
+        let r = DMat3::from_mat4(*g);
+        let c = g.w_axis.truncate() + r * (pivot_m * DVec3::new(-phi(i).sin(), 0.0, 1.0 - phi(i).cos()));
+        pose(r * DMat3::from_rotation_y(phi(i)), c)
+    });
+    // Forward: each camera 7 cm along its own view direction, rotation exact.
+    let forward = write("forward.json", &|_, g| {
+        let r = DMat3::from_mat4(*g);
+        pose(r, g.w_axis.truncate() + r * DVec3::new(0.0, 0.0, 0.07))
+    });
+
+    let out = dir.path().join("report/axes.md");
+    let run = synth(&["compare", &format!("orbit={}", orbit.display()), &format!("forward={}", forward.display()), "--axes", "--out", out.to_str().unwrap()]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let rows: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.with_extension("json")).unwrap()).unwrap();
+    let (o, f) = (&rows[0]["axes"], &rows[1]["axes"]);
+    let num = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k} in {v}"));
+    // |phi| over the eight frames: 0.5, 0.5, 1.5, 1.5, 2.5, 2.5, 3.5, 3.5 deg, median 2.
+    assert!((num(o, "median_abs_yaw_deg") - 2.0).abs() < 1e-9, "{o}");
+    assert!((num(o, "yaw_pivot_m") - pivot_m).abs() < 1e-3 * pivot_m && num(o, "yaw_x_corr") < -0.9999, "{o}");
+    assert!(num(o, "median_abs_pitch_deg") < 1e-6 && num(o, "median_abs_roll_deg") < 1e-6 && num(o, "median_abs_y_cm") < 1e-6, "{o}");
+    assert!((num(f, "median_abs_z_cm") - 7.0).abs() < 1e-9 && num(f, "median_abs_x_cm") < 1e-9 && num(f, "median_abs_yaw_deg") < 1e-6, "{f}");
+    // No yaw at all: the coupling is undefined and says so (JSON null), not 0.
+    assert!(f["yaw_x_corr"].is_null() && f["yaw_pivot_m"].is_null(), "{f}");
+    let md = std::fs::read_to_string(&out).unwrap();
+    assert!(md.contains("| method | n | pitch deg | yaw deg |") && md.contains("| forward | 8 | 0.000 | 0.000 | 0.000 | 0.000 | 0.000 | 7.000 |"), "{md}");
+    let png = image::open(out.with_extension("axes.png")).unwrap();
+    assert_eq!((png.width(), png.height()), synth::plots::SCATTER_SIZE);
+
+    // Without --axes the JSON has no axes and no scatter is drawn.
+    let plain = dir.path().join("plain.md");
+    let run = synth(&["compare", &format!("orbit={}", orbit.display()), "--out", plain.to_str().unwrap()]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let rows: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(plain.with_extension("json")).unwrap()).unwrap();
+    assert!(rows[0].get("axes").is_none() && !plain.with_extension("axes.png").exists());
+
+    // Stored errors without a ground truth score the plain table but cannot be split: refused,
+    // naming the file, nothing written.
+    let bare = dir.path().join("bare.json");
+    let entry = serde_json::json!({"name": "f0", "c2w": splat::camera::mat4_to_rows(&truth[0]), "t_err_cm": 1.0, "r_err_deg": 1.0});
+    std::fs::write(&bare, serde_json::json!({"convention": "opencv_c2w", "poses": [entry]}).to_string()).unwrap();
+    let refused_out = dir.path().join("refused.md");
+    let run = synth(&["compare", &format!("bare={}", bare.display()), "--axes", "--out", refused_out.to_str().unwrap()]);
+    assert!(!run.status.success());
+    let e = String::from_utf8_lossy(&run.stderr);
+    assert!(e.contains("bare.json") && e.contains("--axes needs every scored entry's gt_c2w"), "{e}");
+    assert!(!refused_out.exists() && !refused_out.with_extension("json").exists());
 }

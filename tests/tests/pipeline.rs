@@ -172,13 +172,17 @@ fn check_gap(run: &Path, net: &synth::poses::PosesFile, train_frames: usize, tes
         assert_eq!(errors.len(), n, "{set}");
         let t = row["median_t_cm"].as_f64().unwrap();
         assert!((t - summarize(&errors).median_t_cm).abs() < 1e-9, "{row}");
+        // `--axes`: each row split into the camera's axes over the same frames.
+        assert_eq!(row["axes"]["n"].as_u64(), Some(n as u64), "{row}");
     }
     let photos = read_poses(&run.join("gap/test-photos.json")).unwrap();
     for (i, x) in net.poses.iter().enumerate() {
         let y = &photos.poses[3 * i];
         assert!(x.c2w.abs_diff_eq(y.c2w, 1e-9) && x.gt_c2w == y.gt_c2w, "{} against {}", x.name, y.name);
     }
-    assert!(std::fs::read_to_string(run.join("gap.md")).unwrap().contains("| renders-at-test |"));
+    let md = std::fs::read_to_string(run.join("gap.md")).unwrap();
+    assert!(md.contains("| renders-at-test |") && md.contains("| corr(yaw, x) | pivot m |"), "{md}");
+    assert!(run.join("gap.axes.png").exists());
 }
 
 #[test]
