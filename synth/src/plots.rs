@@ -11,6 +11,7 @@ use std::path::Path;
 use std::sync::OnceLock;
 
 use anyhow::{bail, Context, Result};
+use plotters::coord::Shift;
 use plotters::prelude::*;
 
 /// Environment variable naming a TTF/OTF file for chart text.
@@ -94,7 +95,7 @@ fn quantile(values: &[f64], q: f64) -> f64 {
 }
 
 fn draw_cdf_panel<DB: DrawingBackend>(
-    area: &DrawingArea<DB, plotters::coord::Shift>,
+    area: &DrawingArea<DB, Shift>,
     x_label: &str,
     curves: &[(&str, Vec<f64>)],
     text: bool,
@@ -128,18 +129,28 @@ where
         }
     }
     if text && !curves.is_empty() {
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(plot_err)?;
+        draw_legend(&mut chart, SeriesLabelPosition::LowerRight)?;
     }
     Ok(())
 }
 
-fn save(path: &Path, buf: Vec<u8>, (w, h): (u32, u32)) -> Result<()> {
+/// The series' legend, boxed on a translucent white background.
+fn draw_legend<'a, DB: DrawingBackend + 'a, CT: plotters::coord::CoordTranslate>(chart: &mut ChartContext<'a, DB, CT>, at: SeriesLabelPosition) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    chart.configure_series_labels().position(at).background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(plot_err)
+}
+
+/// Draws `draw` on a white bitmap of `(w, h)` pixels and writes it to `path` as a PNG.
+fn draw_png(path: &Path, (w, h): (u32, u32), draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, Shift>) -> Result<()>) -> Result<()> {
+    let mut buf = vec![0u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(plot_err)?;
+        draw(&root)?;
+        root.present().map_err(plot_err)?;
+    }
     let img = image::RgbImage::from_raw(w, h, buf).context("chart buffer size")?;
     splat::output::write_png(path, &img)
 }
@@ -148,20 +159,15 @@ fn save(path: &Path, buf: Vec<u8>, (w, h): (u32, u32)) -> Result<()> {
 /// (deg), one line per curve; `curves` holds `(name, [(t_cm, r_deg)])`.
 pub fn error_cdf_png(path: &Path, title: &str, curves: &[(&str, Vec<(f64, f64)>)]) -> Result<()> {
     let text = font_available();
-    let (w, h) = CDF_SIZE;
-    let mut buf = vec![0u8; (w * h * 3) as usize];
-    {
-        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
-        root.fill(&WHITE).map_err(plot_err)?;
+    draw_png(path, CDF_SIZE, |root| {
         let body = if text { root.titled(title, ("sans-serif", 24)).map_err(plot_err)? } else { root.clone() };
         let panels = body.split_evenly((1, 2));
         let t: Vec<(&str, Vec<f64>)> = curves.iter().map(|(n, e)| (*n, e.iter().map(|x| x.0).collect())).collect();
         let r: Vec<(&str, Vec<f64>)> = curves.iter().map(|(n, e)| (*n, e.iter().map(|x| x.1).collect())).collect();
         draw_cdf_panel(&panels[0], "translation error (cm)", &t, text)?;
         draw_cdf_panel(&panels[1], "rotation error (deg)", &r, text)?;
-        root.present().map_err(plot_err)?;
-    }
-    save(path, buf, (w, h))
+        Ok(())
+    })
 }
 
 /// A line chart of `series` (`(name, [(x, y)])`), e.g. loss against step; `log_y` plots y on a
@@ -187,12 +193,8 @@ pub fn line_chart_png(path: &Path, title: &str, y_label: &str, series: &[(&str, 
         y0 -= pad;
         y1 += pad;
     }
-    let (w, h) = LINE_SIZE;
-    let mut buf = vec![0u8; (w * h * 3) as usize];
-    {
-        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
-        root.fill(&WHITE).map_err(plot_err)?;
-        let mut builder = ChartBuilder::on(&root);
+    draw_png(path, LINE_SIZE, |root| {
+        let mut builder = ChartBuilder::on(root);
         builder.margin(15);
         if text {
             builder.caption(title, ("sans-serif", 24)).x_label_area_size(40).y_label_area_size(70);
@@ -218,13 +220,7 @@ pub fn line_chart_png(path: &Path, title: &str, y_label: &str, series: &[(&str, 
                     }
                 }
                 if text {
-                    chart
-                        .configure_series_labels()
-                        .position(SeriesLabelPosition::UpperRight)
-                        .background_style(WHITE.mix(0.8))
-                        .border_style(BLACK)
-                        .draw()
-                        .map_err(plot_err)?;
+                    draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
                 }
             }};
         }
@@ -233,9 +229,8 @@ pub fn line_chart_png(path: &Path, title: &str, y_label: &str, series: &[(&str, 
         } else {
             finish!(builder.build_cartesian_2d(x0..x1, y0..y1).map_err(plot_err)?);
         }
-        root.present().map_err(plot_err)?;
-    }
-    save(path, buf, (w, h))
+        Ok(())
+    })
 }
 
 /// Smallest ratio of the largest to the smallest value that a log-scale chart is drawn for.
@@ -280,12 +275,8 @@ pub fn scatter_png(path: &Path, title: &str, x_label: &str, y_label: &str, serie
     };
     let (bx, by) = (bound(&xs), bound(&ys));
     let text = font_available();
-    let (w, h) = SCATTER_SIZE;
-    let mut buf = vec![0u8; (w * h * 3) as usize];
-    {
-        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
-        root.fill(&WHITE).map_err(plot_err)?;
-        let mut builder = ChartBuilder::on(&root);
+    draw_png(path, SCATTER_SIZE, |root| {
+        let mut builder = ChartBuilder::on(root);
         builder.margin(15);
         if text {
             builder.caption(title, ("sans-serif", 24)).x_label_area_size(40).y_label_area_size(60);
@@ -309,17 +300,10 @@ pub fn scatter_png(path: &Path, title: &str, x_label: &str, y_label: &str, serie
             }
         }
         if text && !series.is_empty() {
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::UpperRight)
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .draw()
-                .map_err(plot_err)?;
+            draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
         }
-        root.present().map_err(plot_err)?;
-    }
-    save(path, buf, (w, h))
+        Ok(())
+    })
 }
 
 /// Size of a bar-chart PNG (two panels side by side).
@@ -334,11 +318,7 @@ pub fn bar_pairs_png(path: &Path, title: &str, rows: &[(String, f64, f64)]) -> R
         bail!("{}: no rows to plot", path.display());
     }
     let text = font_available();
-    let (w, h) = BAR_SIZE;
-    let mut buf = vec![0u8; (w * h * 3) as usize];
-    {
-        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
-        root.fill(&WHITE).map_err(plot_err)?;
+    draw_png(path, BAR_SIZE, |root| {
         let body = if text { root.titled(title, ("sans-serif", 24)).map_err(plot_err)? } else { root.clone() };
         let panels = body.split_evenly((1, 2));
         for (k, (panel, unit)) in panels.iter().zip(["median translation error (cm)", "median rotation error (deg)"]).enumerate() {
@@ -372,9 +352,8 @@ pub fn bar_pairs_png(path: &Path, title: &str, rows: &[(String, f64, f64)]) -> R
                 }))
                 .map_err(plot_err)?;
         }
-        root.present().map_err(plot_err)?;
-    }
-    save(path, buf, (w, h))
+        Ok(())
+    })
 }
 
 #[cfg(test)]
