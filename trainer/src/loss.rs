@@ -156,6 +156,8 @@ pub fn domain_bce(logits: &[Tensor<2>], label: f32) -> Tensor<1> {
 
 /// Scale-adaptive weights (paper, Implementation Details): each term's weight is fixed at
 /// `1 / |first value|` the first time the term is seen, so every term starts at magnitude 1.
+/// A user weight (the paper's `w_domain`) multiplies a term after this normalisation: applied
+/// before it, the normalisation would divide it out again.
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct AdaptiveWeights {
     pub weights: [Option<f32>; TERMS.len()],
@@ -165,11 +167,18 @@ impl AdaptiveWeights {
     /// Sets weights of terms seen for the first time and returns `sum w_k term_k` plus the
     /// weighted host values per term (for logging).
     pub fn combine(&mut self, terms: Terms) -> (Tensor<1>, Vec<(Term, f32)>) {
+        self.combine_scaled(terms, |_| 1.0)
+    }
+
+    /// As [`Self::combine`], each normalised term then multiplied by `user_weight(term)`:
+    /// `sum user_k w_k term_k`.
+    pub fn combine_scaled(&mut self, terms: Terms, user_weight: impl Fn(Term) -> f32) -> (Tensor<1>, Vec<(Term, f32)>) {
         let mut total: Option<Tensor<1>> = None;
         let mut logged = Vec::with_capacity(terms.len());
         for (term, value) in terms {
             let host = scalar(&value);
-            let w = *self.weights[term.index()].get_or_insert_with(|| 1.0 / host.abs().max(ADAPTIVE_MIN_MAGNITUDE));
+            let adaptive = *self.weights[term.index()].get_or_insert_with(|| 1.0 / host.abs().max(ADAPTIVE_MIN_MAGNITUDE));
+            let w = adaptive * user_weight(term);
             logged.push((term, host * w));
             let weighted = value.mul_scalar(w);
             total = Some(match total {

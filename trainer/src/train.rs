@@ -59,8 +59,11 @@ pub const DEFAULT_ROT_AUG_PROB: f64 = 0.5;
 /// Stochastic-depth rate of the Swin-V2 backbone's last block (timm `drop_path_rate`, rising
 /// linearly from 0 at the first block); 0 (off) by default.
 pub const DEFAULT_DROP_PATH: f64 = 0.0;
-/// `w_domain` of the total loss.
-pub const DEFAULT_DOMAIN_WEIGHT: f32 = 0.1;
+/// `w_domain` of the total loss, applied after the scale-adaptive normalisation (the domain
+/// term then weighs as much as each other term). Until session 26 the weight was applied before
+/// the normalisation, which divided it out: every run measured until then trained at this
+/// effective weight whatever `--domain-weight` said.
+pub const DEFAULT_DOMAIN_WEIGHT: f32 = 1.0;
 /// The cosine schedule ends at this fraction of the initial learning rate.
 const LR_FINAL_FRACTION: f64 = 0.01;
 /// Ganin & Lempitsky's GRL ramp steepness.
@@ -111,6 +114,8 @@ pub struct FitArgs {
     pub weight_decay: f32,
     #[arg(long, default_value_t = DEFAULT_WARMUP_FRACTION)]
     pub warmup_fraction: f64,
+    /// The paper's `w_domain`: the domain term's weight after the scale-adaptive normalisation
+    /// (1: it weighs as much as each other term at the start).
     #[arg(long, default_value_t = DEFAULT_DOMAIN_WEIGHT)]
     pub domain_weight: f32,
     /// Train without the domain classifier (the paper's "W/o DA").
@@ -728,9 +733,10 @@ fn step_loss(weights: &mut AdaptiveWeights, pred: &Prediction, tg: &Targets, ite
     }
     if !domain_terms.is_empty() && items.iter().any(|i| i.domain == Domain::Synthetic) {
         let d = domain_terms.into_iter().reduce(|a, b| a + b).expect("non-empty");
-        terms.push((Term::Domain, d.mul_scalar(ctx.domain_weight.expect("domain terms only with a weight"))));
+        terms.push((Term::Domain, d));
     }
-    let (total, logged) = weights.combine(terms);
+    let domain_weight = ctx.domain_weight.unwrap_or(0.0);
+    let (total, logged) = weights.combine_scaled(terms, |t| if t == Term::Domain { domain_weight } else { 1.0 });
     Ok((total, logged.into_iter().map(|(t, v)| (t.name().to_string(), v)).collect()))
 }
 

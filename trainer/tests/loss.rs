@@ -97,3 +97,23 @@ fn adaptive_weights_normalise_each_first_magnitude_to_one() {
     let (total, _) = w.combine(vec![(Term::PoseRotation, one(0.5)), (Term::GeoPoint, one(20.0))]);
     assert!((loss::scalar(&total) - 2.5).abs() < 1e-6);
 }
+
+#[test]
+fn a_user_weight_scales_its_term_after_the_normalisation_instead_of_being_divided_out() {
+    let device = Device::flex();
+    let one = |v: f32| Tensor::<1>::from_data(TensorData::new(vec![v], [1]), &device);
+    let domain_weight = |w: f32| move |t: Term| if t == Term::Domain { w } else { 1.0 };
+    // By hand: 0.25 / 0.25 + 0.1 * 0.8 / 0.8 = 1.1; then 0.5 / 0.25 + 0.1 * 0.4 / 0.8 = 2.05.
+    let mut w = loss::AdaptiveWeights::default();
+    let (total, logged) = w.combine_scaled(vec![(Term::PoseRotation, one(0.25)), (Term::Domain, one(0.8))], domain_weight(0.1));
+    assert!((loss::scalar(&total) - 1.1).abs() < 1e-6, "{}", loss::scalar(&total));
+    assert!((logged[1].1 - 0.1).abs() < 1e-6, "{logged:?}");
+    let (total, _) = w.combine_scaled(vec![(Term::PoseRotation, one(0.5)), (Term::Domain, one(0.4))], domain_weight(0.1));
+    assert!((loss::scalar(&total) - 2.05).abs() < 1e-6, "{}", loss::scalar(&total));
+    // The normalisation is the raw term's: weight 0 drops the term, and a later weight of 1
+    // gives the plain normalised value (0.4 / 0.8).
+    let (total, _) = w.combine_scaled(vec![(Term::Domain, one(0.4))], domain_weight(0.0));
+    assert!(loss::scalar(&total).abs() < 1e-9);
+    let (total, _) = w.combine_scaled(vec![(Term::Domain, one(0.4))], domain_weight(1.0));
+    assert!((loss::scalar(&total) - 0.5).abs() < 1e-6);
+}

@@ -316,6 +316,20 @@ impl GrlocNet {
         pred
     }
 
+    /// Each branch's global feature `[b, c]` (what its domain classifier reads) and that
+    /// classifier's logit `[b, 1]` (real > 0), without the heads: for probing what the
+    /// features say about the domain (`examples/domain_features.rs`).
+    pub fn domain_features(&self, image_b3hw: Tensor<4>) -> Vec<(Tensor<2>, Tensor<2>)> {
+        self.branches
+            .iter()
+            .map(|branch| {
+                let global_bc = branch.backbone.forward(image_b3hw.clone()).global;
+                let logit_b1 = branch.domain.forward(global_bc.clone());
+                (global_bc, logit_b1)
+            })
+            .collect()
+    }
+
     /// Pose from a prediction: `(R_b33, t_b3)`, `t` in normalised units. `d_cam_bn3` are the
     /// canonical rays, `p_cam_bn3` the canonical points in normalised units (`d_cam / scale`).
     pub fn pose(pred: &Prediction, d_cam_bn3: Tensor<3>, p_cam_bn3: Tensor<3>) -> (Tensor<3>, Tensor<2>) {
