@@ -10,15 +10,11 @@
 //! `cargo build --workspace --example domain_features`, then
 //! `target/debug/examples/domain_features CHECKPOINT_DIR SHARDS_DIR OUT.json`.
 use synth::shard::Domain;
+use trainer::backend::host_f32;
 use trainer::{data, eval, train};
 
 /// Samples per forward pass.
 const BATCH: usize = 16;
-
-/// A tensor's values, row-major.
-fn floats<const D: usize>(t: burn::tensor::Tensor<D>) -> Vec<f32> {
-    t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap()
-}
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
@@ -37,8 +33,8 @@ fn main() -> anyhow::Result<()> {
             let (images_b3hw, _) = data::batch(&refs, &meta.norm, &device);
             for ((global_bc, logit_b1), (features, logits)) in net.domain_features(images_b3hw).into_iter().zip(per_branch.iter_mut()) {
                 let c = global_bc.dims()[1];
-                logits.extend(floats(logit_b1));
-                features.extend(floats(global_bc).chunks(c).map(<[f32]>::to_vec));
+                logits.extend(host_f32(logit_b1));
+                features.extend(host_f32(global_bc).chunks(c).map(<[f32]>::to_vec));
             }
         }
         let branches: Vec<serde_json::Value> = per_branch.into_iter().map(|(f, l)| serde_json::json!({"features": f, "logits": l})).collect();

@@ -17,6 +17,7 @@
 //! `target/debug/examples/error_parts CHECKPOINT_DIR SCENE_DIR` (`--workspace`: the
 //! workspace's feature set, so no second build of burn).
 use glam::{DMat3, DVec3};
+use trainer::backend::host_f32;
 use trainer::{data, eval, solver, train};
 
 /// Frames per forward pass.
@@ -25,11 +26,6 @@ const BATCH: usize = 16;
 /// The median as `trainer eval` and `synth compare` report it.
 fn median(v: Vec<f64>) -> f64 {
     synth::poses::median(&v)
-}
-
-/// A tensor's values, row-major.
-fn floats<const D: usize>(t: burn::tensor::Tensor<D>) -> Vec<f32> {
-    t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap()
 }
 
 fn main() -> anyhow::Result<()> {
@@ -55,12 +51,12 @@ fn main() -> anyhow::Result<()> {
         let rr = solver::rotation_from_rays(targets.d_cam_bn3.clone(), rays.clone());
         let rp = solver::tensor_to_mats(&rp);
         let rr = solver::tensor_to_mats(&rr);
-        let tp = floats(tp);
-        let pts = floats(points);
-        let pc = floats(p_cam);
-        let ray = floats(rays);
-        let gt_ray = floats(targets.rays_bn3);
-        let d_cam = floats(targets.d_cam_bn3);
+        let tp = host_f32(tp);
+        let pts = host_f32(points);
+        let pc = host_f32(p_cam);
+        let ray = host_f32(rays);
+        let gt_ray = host_f32(targets.rays_bn3);
+        let d_cam = host_f32(targets.d_cam_bn3);
         let m = pts.len() / 3 / chunk.len();
         for (k, item) in chunk.iter().enumerate() {
             let v = |buf: &[f32], i: usize| DVec3::new(buf[3 * i] as f64, buf[3 * i + 1] as f64, buf[3 * i + 2] as f64);

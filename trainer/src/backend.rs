@@ -11,7 +11,7 @@
 //!   The first run on a device tunes its kernels (minutes on lavapipe), later runs read them.
 //! * `ndarray`: the deprecated ndarray backend, compiled in with the cargo feature `ndarray`
 //!   (kept only to measure it).
-use burn::tensor::Device;
+use burn::tensor::{Device, Tensor};
 
 /// Most flex workers used by default (one per core up to this): a batch of 8 (the default) still
 /// gives each worker a synthetic and a real pair. Measured on 2 cores: 2 workers 677 ms, 1 worker
@@ -70,4 +70,10 @@ impl BackendKind {
             )),
         }
     }
+}
+
+/// A tensor's values on the host, row-major, as f32 (the one device-to-host path for losses,
+/// solvers, evaluation and the examples).
+pub fn host_f32<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 tensor data")
 }

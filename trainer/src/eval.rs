@@ -162,7 +162,7 @@ pub fn predict(net: &GrlocNet, items: &[Item], norm: &SceneNorm, batch: usize, d
         let p_cam = targets.d_cam_bn3.clone().mul_scalar(1.0 / norm.scale);
         let (r, t) = GrlocNet::pose(&pred, targets.d_cam_bn3, p_cam);
         let rs = solver::tensor_to_mats(&r);
-        let ts = t.into_data().convert::<f32>().try_to_vec::<f32>().expect("f32");
+        let ts = crate::backend::host_f32(t);
         for (k, r) in rs.iter().enumerate() {
             let t = norm.from_norm(glam::DVec3::new(ts[3 * k] as f64, ts[3 * k + 1] as f64, ts[3 * k + 2] as f64));
             out.push(pose_matrix(r, t));

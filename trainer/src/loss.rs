@@ -192,5 +192,5 @@ impl AdaptiveWeights {
 
 /// Host value of a one-element tensor.
 pub fn scalar(t: &Tensor<1>) -> f32 {
-    t.clone().into_data().convert::<f32>().try_to_vec::<f32>().expect("f32")[0]
+    crate::backend::host_f32(t.clone())[0]
 }

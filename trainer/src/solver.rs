@@ -115,7 +115,7 @@ pub fn mats_to_tensor(mats: &[DMat3], device: &Device) -> Tensor<3> {
 
 /// Row-major [b, 3, 3] tensor back to f64 matrices.
 pub fn tensor_to_mats(t: &Tensor<3>) -> Vec<DMat3> {
-    let data = t.clone().into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 data");
+    let data = crate::backend::host_f32(t.clone());
     data.chunks_exact(9)
         .map(|r| DMat3::from_cols_array(&std::array::from_fn(|i| r[i] as f64)).transpose())
         .collect()

@@ -911,7 +911,7 @@ mod tests {
     }
 
     fn flat(t: burn::tensor::Tensor<1>) -> Vec<f32> {
-        t.into_data().convert::<f32>().try_to_vec::<f32>().expect("f32")
+        crate::backend::host_f32(t)
     }
 
     /// `--init-from` takes each branch's backbone and neck from the checkpoint's network and

@@ -82,7 +82,8 @@ pub fn run(args: &Args) -> Result<()> {
     if let Some(out) = &args.out {
         write_outputs(out, &table, &rows, &curves)?;
         if args.axes {
-            write_scatter(out, &rows, &slides)?;
+            let series: Vec<(&str, YawSlide)> = rows.iter().map(|r| r.method.as_str()).zip(slides).collect();
+            write_scatter(out, &series)?;
         }
     }
     Ok(())
@@ -93,10 +94,9 @@ fn write_outputs(out: &Path, table: &str, rows: &[Row], curves: &[(&str, Vec<(f6
 }
 
 /// `out` with `.axes.png`: signed yaw against signed sideways error, one colour per method.
-fn write_scatter(out: &Path, rows: &[Row], slides: &[YawSlide]) -> Result<()> {
+fn write_scatter(out: &Path, series: &[(&str, YawSlide)]) -> Result<()> {
     let path = out.with_extension("axes.png");
-    let series: Vec<(&str, YawSlide)> = rows.iter().zip(slides).map(|(r, s)| (r.method.as_str(), s.clone())).collect();
-    crate::plots::scatter_png(&path, "yaw against sideways error", "yaw error (deg, + turns right)", "sideways error (cm, + right)", &series)?;
+    crate::plots::scatter_png(&path, "yaw against sideways error", "yaw error (deg, + turns right)", "sideways error (cm, + right)", series)?;
     println!("wrote {}", path.display());
     Ok(())
 }
