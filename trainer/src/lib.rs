@@ -1,7 +1,8 @@
 //! GRLoc in burn: the dual-branch network ([`model`]), the differentiable Kabsch solvers
 //! ([`solver`]), the paper's losses ([`loss`]), shards to batches ([`data`]) and their colour jitter
 //! ([`augment`]), the weight average ([`ema`]), training
-//! ([`train`]) and evaluation ([`eval`]). The `trainer` binary wraps `fit`, `eval` and `bench`.
+//! ([`train`]), evaluation ([`eval`]) and the domain probe ([`probe`]). The `trainer` binary
+//! wraps `fit`, `eval`, `eval-shards`, `ablate`, `bench` and `probe-domain`.
 pub mod ablate;
 pub mod augment;
 pub mod backend;
@@ -11,6 +12,7 @@ pub mod ema;
 pub mod eval;
 pub mod loss;
 pub mod model;
+pub mod probe;
 pub mod solver;
 pub mod train;
 

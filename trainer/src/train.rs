@@ -15,6 +15,8 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use burn::module::Module;
+use burn::module::ParamGroup;
+use burn::optim::lr_scheduler::module_lr_scheduler::{ModuleLearningRate, ModuleLrScheduler};
 use burn::optim::{AdamWConfig, GradientsAccumulator, GradientsParams, ModuleOptimizer};
 use burn::store::ModuleRecord;
 use burn::tensor::{Device, Tensor};
@@ -64,6 +66,13 @@ pub const DEFAULT_DROP_PATH: f64 = 0.0;
 /// the normalisation, which divided it out: every run measured until then trained at this
 /// effective weight whatever `--domain-weight` said.
 pub const DEFAULT_DOMAIN_WEIGHT: f32 = 1.0;
+/// Learning-rate multiplier of the domain classifiers: 1, Ganin & Lempitsky's DANN (one rate
+/// for the whole network, the GRL's ramp doing the scheduling).
+pub const DEFAULT_DOMAIN_LR_MULT: f64 = 1.0;
+/// Parameters whose module path holds this are the domain classifiers' (`Branch::domain`; no
+/// other module of the network has it in its name: `tests/data_parallel.rs` checks that the
+/// multiplier moves those weights and no others).
+pub const DOMAIN_PARAM_PATH: &str = "domain";
 /// The cosine schedule ends at this fraction of the initial learning rate.
 const LR_FINAL_FRACTION: f64 = 0.01;
 /// Ganin & Lempitsky's GRL ramp steepness.
@@ -118,6 +127,12 @@ pub struct FitArgs {
     /// (1: it weighs as much as each other term at the start).
     #[arg(long, default_value_t = DEFAULT_DOMAIN_WEIGHT)]
     pub domain_weight: f32,
+    /// Learning-rate multiplier of the domain classifiers (their AdamW step is this many times
+    /// the backbone's). A classifier that learns no faster than the features move under the
+    /// reversed gradient can collapse to a constant (BENCHMARKS.md, trainer, "Session 26").
+    #[arg(long, default_value_t = DEFAULT_DOMAIN_LR_MULT)]
+    #[serde(default = "default_domain_lr_mult")]
+    pub domain_lr_mult: f64,
     /// Train without the domain classifier (the paper's "W/o DA").
     #[arg(long)]
     pub no_da: bool,
@@ -187,6 +202,19 @@ impl FitArgs {
 
 fn default_ema_decay() -> f64 {
     DEFAULT_EMA_DECAY
+}
+
+fn default_domain_lr_mult() -> f64 {
+    DEFAULT_DOMAIN_LR_MULT
+}
+
+/// Every parameter's learning rate this step: `lr`, times `domain_lr_mult` for the domain
+/// classifiers'.
+pub fn step_lr(lr: f64, domain_lr_mult: f64) -> ModuleLearningRate {
+    if domain_lr_mult == 1.0 {
+        return lr.into();
+    }
+    ModuleLrScheduler::new(lr).with_group(ParamGroup::from_predicate(DOMAIN_PARAM_PATH), lr * domain_lr_mult).step()
 }
 
 #[derive(Clone, Debug, clap::Args, Serialize, Deserialize)]
@@ -280,6 +308,7 @@ pub fn run(args: &FitArgs) -> Result<()> {
     anyhow::ensure!((0.0..=1.0).contains(&args.rot_aug_prob), "--rot-aug-prob {} must be a probability in [0, 1]", args.rot_aug_prob);
     anyhow::ensure!(args.drop_path.is_finite() && (0.0..1.0).contains(&args.drop_path), "--drop-path {} must be a rate in [0, 1)", args.drop_path);
     anyhow::ensure!(args.ema_decay.is_finite() && (0.0..1.0).contains(&args.ema_decay), "--ema-decay {} must be in [0, 1) (0: no weight average)", args.ema_decay);
+    anyhow::ensure!(args.domain_lr_mult.is_finite() && args.domain_lr_mult > 0.0, "--domain-lr-mult {} must be a positive number", args.domain_lr_mult);
     let devices = args.backend.train_devices(&args.devices).map_err(anyhow::Error::msg)?;
     if let Some(n) = args.real_per_step {
         let k = devices.len().min(args.batch_size).max(1);
@@ -356,6 +385,9 @@ fn run_key(args: &FitArgs) -> Result<String> {
     }
     if args.ema_decay > 0.0 {
         key.push_str(&format!("|ema {}", args.ema_decay));
+    }
+    if args.domain_lr_mult != DEFAULT_DOMAIN_LR_MULT {
+        key.push_str(&format!("|domain-lr-mult {}", args.domain_lr_mult));
     }
     // The start weights by content: another file under the same name is another run.
     if let Some(file) = &args.pretrained {
@@ -580,7 +612,7 @@ fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<
             items = augmented.iter().collect();
         }
         let domain_weight = (!args.no_da).then_some(args.domain_weight);
-        let ctx = StepContext { lambda, grid: real.grid, p, sw, norm, domain_weight };
+        let ctx = StepContext { lambda, grid: real.grid, p, sw, norm, domain_weight, domain_lr_mult: args.domain_lr_mult };
         let (value, logged) = optimisation_step(state, &items, n_main, devices, lr, &ctx)
             .with_context(|| format!("epoch {}, step {}", epoch + 1, state.meta.step))?;
         state.stepped();
@@ -608,6 +640,8 @@ pub struct StepContext {
     pub norm: SceneNorm,
     /// `w_domain`; `None` trains without the domain classifier (`--no-da`).
     pub domain_weight: Option<f32>,
+    /// `--domain-lr-mult`.
+    pub domain_lr_mult: f64,
 }
 
 /// One AdamW step on `items` (`[main.., real..]`: the first `n_main` are the synthetic batch,
@@ -628,7 +662,7 @@ pub fn optimisation_step(state: &mut State, items: &[&Item], n_main: usize, devi
         let (total, logged) = step_loss(&mut state.meta.weights, &pred, &targets, items, ctx)?;
         let value = check_finite(loss::scalar(&total), &logged)?;
         let grads = GradientsParams::from_grads(total.backward(), &state.net);
-        state.net = state.optim.step(lr, state.net.clone(), grads);
+        state.net = state.optim.step(step_lr(lr, ctx.domain_lr_mult), state.net.clone(), grads);
         return Ok((value, logged));
     }
     let shards = shard_items(items, n_main, k);
@@ -675,7 +709,7 @@ pub fn optimisation_step(state: &mut State, items: &[&Item], n_main: usize, devi
             }
         }
     }
-    state.net = state.optim.step(lr, state.net.clone(), accumulator.grads());
+    state.net = state.optim.step(step_lr(lr, ctx.domain_lr_mult), state.net.clone(), accumulator.grads());
     Ok((value, logged))
 }
 

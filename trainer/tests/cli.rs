@@ -29,29 +29,47 @@ fn make_scene(dir: &Path) -> PathBuf {
 
 /// The scene's training frames as real samples in one shard with a complete manifest.
 fn write_shards(scene: &Path, dir: &Path) -> PathBuf {
+    write_shards_as(scene, &dir.join("shards"), None)
+}
+
+/// The scene's training frames as real samples, and when `synthetic` is given, as synthetic
+/// samples too, each image passed through it (same poses, same targets), in folder `shards`.
+fn write_shards_as(scene: &Path, shards: &Path, synthetic: Option<&dyn Fn(&image::RgbImage) -> image::RgbImage>) -> PathBuf {
     let ds = synth::dataset::Dataset::load(scene, &Default::default()).unwrap();
-    let shards = dir.join("shards");
-    std::fs::create_dir_all(&shards).unwrap();
-    let mut w = ShardWriter::create(&shards.join(Domain::Real.shard_file(0)), Domain::Real, 0).unwrap();
+    std::fs::create_dir_all(shards).unwrap();
     let frames = ds.frames(synth::dataset::Split::Train);
-    for (i, f) in frames.iter().enumerate() {
-        let cam = f.camera;
-        let d = synth::maps::patch_rays_cam(&cam, GRID);
-        let f32s = |v: Vec<glam::DVec3>| v.iter().map(|p| [p.x as f32, p.y as f32, p.z as f32]).collect();
-        w.append(&Sample {
-            key: format!("real{i:04}"),
-            meta: SampleMeta { pinhole: splat::camera::CameraJson { c2w: splat::camera::mat4_to_rows(&cam.c2w), fx: cam.fx, fy: cam.fy, cx: cam.cx, cy: cam.cy, width: SIZE, height: SIZE }, grid: GRID, domain: Domain::Real, source: f.name.clone() },
-            rgb: f.load_rgb().unwrap(),
-            depth: vec![0.0; (SIZE * SIZE) as usize],
-            rays: f32s(synth::maps::world_rays(&cam.c2w, &d)),
-            points: f32s(synth::maps::world_points(&cam.c2w, &d)),
-        })
-        .unwrap();
+    let mut domains = vec![(Domain::Real, None)];
+    if let Some(f) = synthetic {
+        domains.push((Domain::Synthetic, Some(f)));
     }
-    let mut m = Manifest::new(serde_json::json!({}), Planned { shards: 1, real_samples: frames.len(), synthetic_samples: 0 }, None);
-    m.record(w.finish().unwrap());
-    write_manifest(&shards, &m).unwrap();
-    shards
+    let mut m = Manifest::new(serde_json::json!({}), Planned { shards: domains.len(), real_samples: frames.len(), synthetic_samples: if synthetic.is_some() { frames.len() } else { 0 } }, None);
+    // Shard indices run over both domains (real 0, synthetic 1), file names per domain, as
+    // `synth render` numbers them.
+    for (index, (domain, image_of)) in domains.into_iter().enumerate() {
+        let mut w = ShardWriter::create(&shards.join(domain.shard_file(0)), domain, index).unwrap();
+        for (i, f) in frames.iter().enumerate() {
+            let cam = f.camera;
+            let d = synth::maps::patch_rays_cam(&cam, GRID);
+            let f32s = |v: Vec<glam::DVec3>| v.iter().map(|p| [p.x as f32, p.y as f32, p.z as f32]).collect();
+            let rgb = f.load_rgb().unwrap();
+            let (key, rgb) = match image_of {
+                None => (format!("real{i:04}"), rgb),
+                Some(g) => (format!("synthetic{i:04}"), g(&rgb)),
+            };
+            w.append(&Sample {
+                key,
+                meta: SampleMeta { pinhole: splat::camera::CameraJson { c2w: splat::camera::mat4_to_rows(&cam.c2w), fx: cam.fx, fy: cam.fy, cx: cam.cx, cy: cam.cy, width: SIZE, height: SIZE }, grid: GRID, domain, source: f.name.clone() },
+                rgb,
+                depth: vec![0.0; (SIZE * SIZE) as usize],
+                rays: f32s(synth::maps::world_rays(&cam.c2w, &d)),
+                points: f32s(synth::maps::world_points(&cam.c2w, &d)),
+            })
+            .unwrap();
+        }
+        m.record(w.finish().unwrap());
+    }
+    write_manifest(shards, &m).unwrap();
+    shards.to_path_buf()
 }
 
 fn trainer(args: &[&str]) -> std::process::Output {
@@ -109,6 +127,7 @@ fn fit_resumes_and_eval_writes_errors_that_agree_with_its_poses() {
     }
     assert!(poses.with_extension("cdf.png").is_file());
     eval_shards_scores_the_shards_as_eval_scores_the_split(&dir, &out, &scene, &shards);
+    probe_domain_reads_the_domain_and_nothing_else(&dir, &out, &scene);
     // `--weights raw` scores the last step's weights: other poses than the average's.
     let raw = dir.join("raw.json");
     let r = trainer(&["eval", "--checkpoint", &s(&out), "--scene", &s(&scene), "--split", "test", "--out", &s(&raw), "--weights", "raw"]);
@@ -169,6 +188,56 @@ fn eval_shards_scores_the_shards_as_eval_scores_the_split(dir: &Path, run: &Path
     assert!(!refit.join("checkpoint").exists());
 }
 
+/// `trainer probe-domain` on renders that are the photos themselves finds no domain (each
+/// photo and its twin share a fold and a feature, so exactly one of the two is classified
+/// right: 0.5, and the network's own classifier too); on noise images in the renders' place
+/// the linear probe separates the two. Bad settings are refused and write nothing.
+fn probe_domain_reads_the_domain_and_nothing_else(dir: &Path, run: &Path, scene: &Path) {
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let same = write_shards_as(scene, &dir.join("twins"), Some(&|rgb: &image::RgbImage| rgb.clone()));
+    let out = dir.join("probe-twins.json");
+    let r = trainer(&["probe-domain", "--checkpoint", &s(run), "--shards", &s(&same), "--folds", "3", "--out", &s(&out)]);
+    assert!(r.status.success() && String::from_utf8_lossy(&r.stdout).contains("linear probe"), "{}", String::from_utf8_lossy(&r.stderr));
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let frames = report["n_real"].as_u64().unwrap();
+    assert!(frames >= 6 && report["n_synthetic"] == report["n_real"], "{report}");
+    let branches = report["branches"].as_array().unwrap();
+    assert_eq!(branches.iter().map(|b| b["branch"].as_str().unwrap()).collect::<Vec<_>>(), ["ray", "point"]);
+    for b in branches {
+        assert_eq!(b["probe_accuracy"], 0.5, "{b}");
+        assert_eq!(b["classifier_accuracy"], 0.5, "{b}");
+        assert!((b["logit_mean_real"].as_f64().unwrap() - b["logit_mean_synthetic"].as_f64().unwrap()).abs() < 1e-6, "{b}");
+    }
+    // Renders of another kind altogether (each pixel white noise, hashed from its place).
+    let noise = write_shards_as(scene, &dir.join("noise"), Some(&|rgb: &image::RgbImage| {
+        image::RgbImage::from_fn(rgb.width(), rgb.height(), |x, y| {
+            let h = (x.wrapping_mul(73_856_093) ^ y.wrapping_mul(19_349_663)).wrapping_mul(2_654_435_761);
+            image::Rgb([(h >> 8) as u8, (h >> 16) as u8, (h >> 24) as u8])
+        })
+    }));
+    let out = dir.join("probe-noise.json");
+    let r = trainer(&["probe-domain", "--checkpoint", &s(run), "--shards", &s(&noise), "--folds", "3", "--out", &s(&out)]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    for b in report["branches"].as_array().unwrap() {
+        assert!(b["probe_accuracy"].as_f64().unwrap() >= 0.9, "noise against photos: {b}");
+    }
+    // The synthetic samples from another folder: the training photos against their twins.
+    let out = dir.join("probe-two-folders.json");
+    let r = trainer(&["probe-domain", "--checkpoint", &s(run), "--shards", &s(&dir.join("shards")), "--synthetic-shards", &s(&same), "--folds", "3", "--out", &s(&out)]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let two: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(two["branches"][0]["probe_accuracy"], 0.5);
+    // A folder without renders, and too many folds, are refused, naming the problem.
+    let bad = dir.join("probe-bad.json");
+    let r = trainer(&["probe-domain", "--checkpoint", &s(run), "--shards", &s(&dir.join("shards")), "--out", &s(&bad)]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(!r.status.success() && err.contains("synthetic samples") && err.contains("--folds"), "{err}");
+    let r = trainer(&["probe-domain", "--checkpoint", &s(run), "--shards", &s(&same), "--folds", "1", "--out", &s(&bad)]);
+    assert!(!r.status.success() && String::from_utf8_lossy(&r.stderr).contains("--folds 1"));
+    assert!(!bad.exists());
+}
+
 #[test]
 fn bad_inputs_are_named_and_write_nothing() {
     let dir = tmp("bad");
@@ -195,7 +264,7 @@ fn bad_inputs_are_named_and_write_nothing() {
 #[test]
 fn every_subcommand_parses_its_help() {
     // clap checks argument ids only when a command is built: a clash panics here, not in use.
-    for sub in ["fit", "eval", "eval-shards", "bench", "ablate"] {
+    for sub in ["fit", "eval", "eval-shards", "bench", "ablate", "probe-domain"] {
         let r = trainer(&[sub, "--help"]);
         assert!(r.status.success(), "trainer {sub} --help: {}", String::from_utf8_lossy(&r.stderr));
     }

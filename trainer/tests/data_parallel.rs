@@ -1,5 +1,6 @@
-//! Data-parallel training (`trainer fit --devices`): a batch split over two model forks gives
-//! the same gradient as the whole batch on one (the oracle: the single-device step). Runs on
+//! The optimisation step. Data-parallel training (`trainer fit --devices`): a batch split over
+//! two model forks gives the same gradient as the whole batch on one (the oracle: the
+//! single-device step). `--domain-lr-mult` scales the domain classifiers' step and no other. Runs on
 //! the flex CPU device twice, which exercises the sharding, loss weighting, fork, device move
 //! and accumulation of the multi-GPU path; only the GPUs themselves are left out.
 use burn::optim::SgdConfig;
@@ -10,7 +11,7 @@ use trainer::model::{GrlocNet, NetConfig, Variant};
 use trainer::train::{self, State, StepContext};
 
 mod common;
-use common::{flatten, random_items, GRID, SIZE};
+use common::{flatten, flatten_module, random_items, GRID, SIZE};
 
 
 fn state(net: GrlocNet, config: &NetConfig, norm: SceneNorm, weights: AdaptiveWeights) -> State {
@@ -29,7 +30,7 @@ fn two_shards_give_the_whole_batch_gradient() {
     let device = burn::tensor::Device::flex().autodiff();
     device.seed(1);
     let config = NetConfig::new(Variant::Grloc, "nano", GRID, SIZE, SIZE).unwrap();
-    let ctx = StepContext { lambda: 0.5, grid: GRID, p: 2, sw: train::switches(Variant::Grloc), norm, domain_weight: Some(train::DEFAULT_DOMAIN_WEIGHT) };
+    let ctx = StepContext { lambda: 0.5, grid: GRID, p: 2, sw: train::switches(Variant::Grloc), norm, domain_weight: Some(train::DEFAULT_DOMAIN_WEIGHT), domain_lr_mult: train::DEFAULT_DOMAIN_LR_MULT };
 
     // A first step sets the adaptive loss weights (from its whole batch), so both runs below
     // weigh the terms the same way.
@@ -60,4 +61,42 @@ fn two_shards_give_the_whole_batch_gradient() {
     let differs = grad_a.iter().zip(&grad_h).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
     eprintln!("gradient: largest {scale:e}, two shards vs one differ by {worst:e}, half the batch by {differs:e}");
     assert!(differs > 100.0 * worst.max(1e-9), "half the batch gives the same gradient ({differs:e})");
+}
+
+/// With plain SGD a parameter moves by `-lr * gradient`, so `--domain-lr-mult k` must move
+/// every domain-classifier weight exactly `k` times as far as `k = 1` does, and every other
+/// weight exactly as far.
+#[test]
+fn the_domain_lr_multiplier_scales_the_classifiers_step_and_nothing_else() {
+    let domains = [[Domain::Synthetic; 2], [Domain::Real; 2]].concat();
+    let (items, norm) = random_items(12, &domains);
+    let refs: Vec<&Item> = items.iter().collect();
+    let device = burn::tensor::Device::flex().autodiff();
+    device.seed(2);
+    let config = NetConfig::new(Variant::Grloc, "nano", GRID, SIZE, SIZE).unwrap();
+    let ctx = StepContext { lambda: 0.5, grid: GRID, p: 2, sw: train::switches(Variant::Grloc), norm, domain_weight: Some(train::DEFAULT_DOMAIN_WEIGHT), domain_lr_mult: 1.0 };
+    let mut s0 = state(config.init(&device), &config, norm, AdaptiveWeights::default());
+    train::optimisation_step(&mut s0, &refs, 2, std::slice::from_ref(&device), 1e-3, &ctx).unwrap();
+    let step = |mult: f64| {
+        let mut s = state(s0.net.clone(), &config, norm, s0.meta.weights.clone());
+        train::optimisation_step(&mut s, &refs, 2, std::slice::from_ref(&device), 1e-2, &StepContext { domain_lr_mult: mult, ..ctx }).unwrap();
+        s.net
+    };
+    let (one, ten) = (step(1.0), step(10.0));
+    let delta = |after: Vec<f32>, before: Vec<f32>| -> Vec<f64> { after.iter().zip(&before).map(|(a, b)| (a - b) as f64).collect() };
+    let mut domain_moved = 0.0;
+    for b in 0..s0.net.branches.len() {
+        let before = flatten_module(&s0.net.branches[b].domain);
+        let (d1, d10) = (delta(flatten_module(&one.branches[b].domain), before.clone()), delta(flatten_module(&ten.branches[b].domain), before));
+        let scale = d1.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        assert!(scale > 0.0, "branch {b}: the classifier got no gradient");
+        let worst = d1.iter().zip(&d10).fold(0.0f64, |m, (x, y)| m.max((10.0 * x - y).abs()));
+        assert!(worst <= 1e-3 * scale, "branch {b}: classifier step x10 off by {worst:e} (step {scale:e})");
+        domain_moved += d1.iter().map(|x| x.abs()).sum::<f64>();
+    }
+    // The whole network: the steps differ by 9x the classifiers' step, so nothing else moved more.
+    let before = flatten(&s0.net);
+    let (d1, d10) = (delta(flatten(&one), before.clone()), delta(flatten(&ten), before));
+    let differ: f64 = d1.iter().zip(&d10).map(|(x, y)| (y - x).abs()).sum();
+    assert!((differ - 9.0 * domain_moved).abs() <= 1e-3 * differ, "steps differ by {differ:e}; 9x the classifiers' step is {:e}", 9.0 * domain_moved);
 }

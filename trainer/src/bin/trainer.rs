@@ -23,6 +23,9 @@ enum Command {
     Ablate(trainer::ablate::AblateArgs),
     /// Training-step time and batch-1 inference latency of a backbone on a backend.
     Bench(trainer::bench::BenchArgs),
+    /// Whether each branch's global feature still tells photos from renders: a linear probe
+    /// (cross-validated by pose) and the network's own domain classifier.
+    ProbeDomain(trainer::probe::ProbeArgs),
 }
 
 fn main() -> ExitCode {
@@ -33,6 +36,7 @@ fn main() -> ExitCode {
         Command::EvalShards(a) => trainer::eval::run_shards(a),
         Command::Bench(a) => trainer::bench::run(a),
         Command::Ablate(a) => trainer::ablate::run(a),
+        Command::ProbeDomain(a) => trainer::probe::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -318,7 +318,7 @@ impl GrlocNet {
 
     /// Each branch's global feature `[b, c]` (what its domain classifier reads) and that
     /// classifier's logit `[b, 1]` (real > 0), without the heads: for probing what the
-    /// features say about the domain (`examples/domain_features.rs`).
+    /// features say about the domain (`trainer probe-domain`).
     pub fn domain_features(&self, image_b3hw: Tensor<4>) -> Vec<(Tensor<2>, Tensor<2>)> {
         self.branches
             .iter()

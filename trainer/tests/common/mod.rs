@@ -48,7 +48,13 @@ impl ModuleVisitor for Flatten {
 /// A network's float parameters in visiting order, as host values.
 #[allow(dead_code)] // not every test file that shares this module reads weights
 pub fn flatten(net: &GrlocNet) -> Vec<f32> {
+    flatten_module(net)
+}
+
+/// Any module's float parameters in visiting order, as host values.
+#[allow(dead_code)]
+pub fn flatten_module<M: Module>(m: &M) -> Vec<f32> {
     let mut v = Flatten(Vec::new());
-    net.visit(&mut v);
+    m.visit(&mut v);
     v.0
 }
