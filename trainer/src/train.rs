@@ -52,6 +52,10 @@ pub const DEFAULT_WARMUP_FRACTION: f64 = 0.3;
 /// Colour jitter strength (brightness, contrast, saturation) of training images: torchvision
 /// `ColorJitter(0.4, 0.4, 0.4)`, the usual setting of pose regressors' appearance augmentation.
 pub const DEFAULT_JITTER: f32 = 0.4;
+/// White-balance jitter strength (per-channel gains in `[1 - s, 1 + s]`); off by default, as
+/// torchvision's `ColorJitter` has none. BENCHMARKS.md, trainer, "Session 27": a 3 % red gain
+/// on the test photos moved a network's median rotation error by 2.6-4 deg.
+pub const DEFAULT_WB_JITTER: f32 = 0.0;
 /// Rotation augmentation range per axis (degrees); off by default. Measured on the procedural
 /// pipeline (BENCHMARKS.md, trainer, "Session 6: perturbation range, rotation augmentation, ..."): +-10 deg (RAP's 7-Scenes rotation noise)
 /// on half the items gave 98.4 cm / 22.1 deg against 100.9 cm / 17.9 deg without.
@@ -141,6 +145,11 @@ pub struct FitArgs {
     #[arg(long, default_value_t = DEFAULT_JITTER)]
     #[serde(default)]
     pub jitter: f32,
+    /// White-balance jitter of training images: each channel's gain uniform in [1 - s, 1 + s],
+    /// drawn independently (before the colour jitter); 0 turns it off.
+    #[arg(long, default_value_t = DEFAULT_WB_JITTER)]
+    #[serde(default)]
+    pub wb_jitter: f32,
     /// Rotation augmentation: turn training items in place by up to this many degrees per axis
     /// (image warped by the rotation homography, targets recomputed exactly); 0 turns it off.
     #[arg(long, default_value_t = DEFAULT_ROT_AUG_DEG)]
@@ -304,6 +313,7 @@ impl State {
 
 pub fn run(args: &FitArgs) -> Result<()> {
     anyhow::ensure!(args.jitter.is_finite() && args.jitter >= 0.0, "--jitter {} must be a finite strength >= 0", args.jitter);
+    anyhow::ensure!(args.wb_jitter.is_finite() && (0.0..1.0).contains(&args.wb_jitter), "--wb-jitter {} must be a strength in [0, 1)", args.wb_jitter);
     anyhow::ensure!(args.rot_aug.is_finite() && (0.0..90.0).contains(&args.rot_aug), "--rot-aug {} must be an angle in [0, 90) degrees", args.rot_aug);
     anyhow::ensure!((0.0..=1.0).contains(&args.rot_aug_prob), "--rot-aug-prob {} must be a probability in [0, 1]", args.rot_aug_prob);
     anyhow::ensure!(args.drop_path.is_finite() && (0.0..1.0).contains(&args.drop_path), "--drop-path {} must be a rate in [0, 1)", args.drop_path);
@@ -385,6 +395,9 @@ fn run_key(args: &FitArgs) -> Result<String> {
     }
     if args.ema_decay > 0.0 {
         key.push_str(&format!("|ema {}", args.ema_decay));
+    }
+    if args.wb_jitter != DEFAULT_WB_JITTER {
+        key.push_str(&format!("|wb-jitter {}", args.wb_jitter));
     }
     if args.domain_lr_mult != DEFAULT_DOMAIN_LR_MULT {
         key.push_str(&format!("|domain-lr-mult {}", args.domain_lr_mult));
@@ -584,7 +597,7 @@ fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<
     let sw = switches(args.variant);
     let (mut loss_sum, mut count) = (0.0f32, 0usize);
     let mut last_terms = Vec::new();
-    let jitter = ColourJitter::uniform(args.jitter);
+    let jitter = ColourJitter::uniform(args.jitter).with_white_balance(args.wb_jitter);
     let turn = RotationJitter { max_deg: args.rot_aug, prob: args.rot_aug_prob };
     for chunk in main.chunks(args.batch_size) {
         let progress = state.meta.step as f64 / total_steps.max(1) as f64;
