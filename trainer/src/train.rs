@@ -54,7 +54,7 @@ pub const DEFAULT_WARMUP_FRACTION: f64 = 0.3;
 pub const DEFAULT_JITTER: f32 = 0.4;
 /// White-balance jitter strength (per-channel gains in `[1 - s, 1 + s]`); off by default, as
 /// torchvision's `ColorJitter` has none. BENCHMARKS.md, trainer, "Session 27": a 3 % red gain
-/// on the test photos moved a network's median rotation error by 2.6-4 deg.
+/// on the test photos moved three networks' median rotation errors by 2.6-4.7 deg.
 pub const DEFAULT_WB_JITTER: f32 = 0.0;
 /// Rotation augmentation range per axis (degrees); off by default. Measured on the procedural
 /// pipeline (BENCHMARKS.md, trainer, "Session 6: perturbation range, rotation augmentation, ..."): +-10 deg (RAP's 7-Scenes rotation noise)
