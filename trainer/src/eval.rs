@@ -200,14 +200,14 @@ pub fn run_shards(args: &EvalShardsArgs) -> Result<()> {
 }
 
 /// A checkpoint's network (the weights [`NetworkArgs::weights`] choose) on its device.
-struct LoadedNetwork {
-    net: GrlocNet,
-    meta: train::CheckpointMeta,
+pub(crate) struct LoadedNetwork {
+    pub(crate) net: GrlocNet,
+    pub(crate) meta: train::CheckpointMeta,
     backend: BackendKind,
-    device: Device,
+    pub(crate) device: Device,
 }
 
-fn load_network(args: &NetworkArgs) -> Result<LoadedNetwork> {
+pub(crate) fn load_network(args: &NetworkArgs) -> Result<LoadedNetwork> {
     let dir = resolve_checkpoint(&args.checkpoint)?;
     let meta = train::read_meta(&dir)?;
     let device = args.backend.device().map_err(anyhow::Error::msg)?;

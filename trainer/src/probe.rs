@@ -109,10 +109,7 @@ pub fn run(args: &ProbeArgs) -> Result<()> {
     if !(args.l2.is_finite() && args.l2 > 0.0) {
         bail!("--l2 {} must be a positive number", args.l2);
     }
-    let dir = eval::resolve_checkpoint(&args.network.checkpoint)?;
-    let meta = crate::train::read_meta(&dir)?;
-    let device = args.network.backend.device().map_err(anyhow::Error::msg)?;
-    let (net, _) = eval::load_eval_model(&dir, &meta, args.network.weights, &device)?;
+    let eval::LoadedNetwork { net, meta, device, .. } = eval::load_network(&args.network)?;
     let synthetic_dir = args.synthetic_shards.as_deref().unwrap_or(&args.shards);
     let real = eval::shard_items(&args.shards, Domain::Real, &meta.net, &meta.norm)?;
     let synthetic = eval::shard_items(synthetic_dir, Domain::Synthetic, &meta.net, &meta.norm)?;
@@ -125,11 +122,14 @@ pub fn run(args: &ProbeArgs) -> Result<()> {
     let synthetic_features = features(&net, &synthetic, &meta.norm, &device);
     let fold = pose_folds(&centres(&real), &centres(&synthetic), args.folds);
     let names = branch_names(meta.net.variant);
-    let branches = (0..net.branches.len())
-        .map(|b| probe_branch(names.get(b).copied().unwrap_or("branch"), &real_features[b], &synthetic_features[b], &fold, args))
+    debug_assert_eq!(names.len(), net.branches.len(), "a name for every branch");
+    let branches = names
+        .iter()
+        .zip(real_features.iter().zip(&synthetic_features))
+        .map(|(name, (real, synthetic))| probe_branch(name, real, synthetic, &fold, args))
         .collect::<Result<Vec<_>>>()?;
     let report = ProbeReport {
-        checkpoint: dir.display().to_string(),
+        checkpoint: eval::resolve_checkpoint(&args.network.checkpoint)?.display().to_string(),
         real_shards: args.shards.display().to_string(),
         synthetic_shards: synthetic_dir.display().to_string(),
         n_real: real.len(),
