@@ -150,6 +150,11 @@ pub struct FitArgs {
     #[arg(long, default_value_t = DEFAULT_WB_JITTER)]
     #[serde(default)]
     pub wb_jitter: f32,
+    /// Apply `--wb-jitter` to the real photos only: the renders keep the 3DGS model's one
+    /// white balance, which is the same on every path, while each photo path has its own cast.
+    #[arg(long, requires = "wb_jitter")]
+    #[serde(default)]
+    pub wb_jitter_real_only: bool,
     /// Rotation augmentation: turn training items in place by up to this many degrees per axis
     /// (image warped by the rotation homography, targets recomputed exactly); 0 turns it off.
     #[arg(long, default_value_t = DEFAULT_ROT_AUG_DEG)]
@@ -399,6 +404,9 @@ fn run_key(args: &FitArgs) -> Result<String> {
     if args.wb_jitter != DEFAULT_WB_JITTER {
         key.push_str(&format!("|wb-jitter {}", args.wb_jitter));
     }
+    if args.wb_jitter_real_only {
+        key.push_str("|wb-jitter-real-only");
+    }
     if args.domain_lr_mult != DEFAULT_DOMAIN_LR_MULT {
         key.push_str(&format!("|domain-lr-mult {}", args.domain_lr_mult));
     }
@@ -566,6 +574,30 @@ pub fn batch_terms(pred: &Prediction, tg: &Targets, grid: usize, p: u32, sw: Los
     terms
 }
 
+/// The colour jitter of each training item: the renders' differs from the photos' under
+/// `--wb-jitter-real-only`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct ItemJitters {
+    synthetic: ColourJitter,
+    real: ColourJitter,
+}
+
+impl ItemJitters {
+    fn new(args: &FitArgs) -> Self {
+        let real = ColourJitter::uniform(args.jitter).with_white_balance(args.wb_jitter);
+        let synthetic = if args.wb_jitter_real_only { real.with_white_balance(0.0) } else { real };
+        ItemJitters { synthetic, real }
+    }
+
+    fn for_item(&self, is_synthetic: bool) -> &ColourJitter {
+        if is_synthetic { &self.synthetic } else { &self.real }
+    }
+
+    fn is_identity(&self) -> bool {
+        self.synthetic.is_identity() && self.real.is_identity()
+    }
+}
+
 /// A fresh augmented copy of `item`: turned in place (sometimes), then colour-jittered.
 fn augment_item(item: &Item, jitter: &ColourJitter, turn: &RotationJitter, norm: &SceneNorm, rng: &mut impl rand::Rng) -> Item {
     let mut out = match turn.sample(rng) {
@@ -597,7 +629,7 @@ fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<
     let sw = switches(args.variant);
     let (mut loss_sum, mut count) = (0.0f32, 0usize);
     let mut last_terms = Vec::new();
-    let jitter = ColourJitter::uniform(args.jitter).with_white_balance(args.wb_jitter);
+    let jitters = ItemJitters::new(args);
     let turn = RotationJitter { max_deg: args.rot_aug, prob: args.rot_aug_prob };
     for chunk in main.chunks(args.batch_size) {
         let progress = state.meta.step as f64 / total_steps.max(1) as f64;
@@ -620,8 +652,9 @@ fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<
             None => items.extend(chunk.iter().map(|&i| &real.items[i])),
         }
         let augmented: Vec<Item>;
-        if !jitter.is_identity() || !turn.is_identity() {
-            augmented = items.iter().map(|it| augment_item(it, &jitter, &turn, &norm, &mut rng)).collect();
+        let main_is_synthetic = synthetic.is_some();
+        if !jitters.is_identity() || !turn.is_identity() {
+            augmented = items.iter().enumerate().map(|(i, it)| augment_item(it, jitters.for_item(main_is_synthetic && i < n_main), &turn, &norm, &mut rng)).collect();
             items = augmented.iter().collect();
         }
         let domain_weight = (!args.no_da).then_some(args.domain_weight);
@@ -938,6 +971,23 @@ mod tests {
         let mut argv = vec!["fit", "--shards", "shards", "--out", "out"];
         argv.extend_from_slice(extra);
         Cli::try_parse_from(argv).unwrap().fit
+    }
+
+    #[test]
+    fn wb_jitter_real_only_spares_the_renders_and_keys_the_run() {
+        let both = parse(&["--wb-jitter", "0.04"]);
+        let real_only = parse(&["--wb-jitter", "0.04", "--wb-jitter-real-only"]);
+        let j = ItemJitters::new(&both);
+        assert_eq!(j.for_item(true).white_balance, 0.04);
+        assert_eq!(j.for_item(false).white_balance, 0.04);
+        let j = ItemJitters::new(&real_only);
+        assert_eq!(j.for_item(true).white_balance, 0.0);
+        assert_eq!(j.for_item(false).white_balance, 0.04);
+        // The other jitters are the photos' on the renders too.
+        assert_eq!(j.for_item(true).brightness, j.for_item(false).brightness);
+        assert!(!j.is_identity());
+        assert_ne!(run_key(&both).unwrap(), run_key(&real_only).unwrap());
+        assert!(Cli::try_parse_from(["fit", "--shards", "s", "--out", "o", "--wb-jitter-real-only"]).is_err());
     }
 
     #[test]
