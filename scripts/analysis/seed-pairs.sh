@@ -49,11 +49,15 @@ for seed in $SEEDS; do
   for setting in $SETTINGS; do
     for variant in grloc apr; do
       job="$OUT/$variant-s$seed"; [ "$setting" = default ] || job="$job-$setting"
-      # shellcheck disable=SC2046
-      [ -f "$job/report.json" ] || "$bin/trainer" fit --shards "$RUN/shards" --out "$job" \
-        --variant "$variant" --epochs "$EPOCHS" --batch-size "$BATCH" --seed "$seed" $(flags "$setting")
-      [ -f "$job/test.json" ] || "$bin/trainer" eval --checkpoint "$job" --scene "$RUN/scene" \
-        --split test --test-stride 1 --out "$job/test.json"
+      # test.json is written only after the fit has finished; a fit rerun resumes after its
+      # last finished epoch.
+      if [ ! -f "$job/test.json" ]; then
+        # shellcheck disable=SC2046
+        "$bin/trainer" fit --shards "$RUN/shards" --out "$job" --variant "$variant" \
+          --epochs "$EPOCHS" --batch-size "$BATCH" --seed "$seed" $(flags "$setting")
+        "$bin/trainer" eval --checkpoint "$job" --scene "$RUN/scene" \
+          --split test --test-stride 1 --out "$job/test.json"
+      fi
       [ -f "$job/at-test.json" ] || "$bin/trainer" eval-shards --checkpoint "$job" \
         --shards "$at_test" --domain synthetic --out "$job/at-test.json"
       [ -f "$job/uncast.json" ] || "$bin/trainer" eval-shards --checkpoint "$job" \

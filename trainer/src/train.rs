@@ -99,7 +99,7 @@ pub struct FitArgs {
     /// Shard directory written by `synth render` (manifest.json, real-*.tar, synthetic-*.tar).
     #[arg(long)]
     pub shards: PathBuf,
-    /// Output folder (checkpoint/, curve.png, report.json).
+    /// Output folder (checkpoint/, curve.png, curve.json).
     #[arg(long)]
     pub out: PathBuf,
     #[arg(long, value_enum, default_value = "grloc")]
