@@ -31,6 +31,9 @@ flags() {
   esac
 }
 
+# flags runs in a subshell below, where its exit would not stop the script: check names first.
+for setting in $SETTINGS; do flags "$setting" >/dev/null; done
+
 at_test="$RUN/gap/at-test"
 [ -f "$at_test/manifest.json" ] || { echo "seed-pairs: $at_test/manifest.json missing: run scripts/pipeline.sh (GAP=1) first" >&2; exit 1; }
 mkdir -p "$OUT"
@@ -42,7 +45,11 @@ if [ ! -f "$uncast/manifest.json" ]; then
 fi
 
 median() {  # poses.json -> "t_cm / r_deg"
-  python3 -c 'import json,sys,statistics as s; p=json.load(open(sys.argv[1]))["poses"]; print(f"{s.median(e[\"t_err_cm\"] for e in p):.2f} / {s.median(e[\"r_err_deg\"] for e in p):.2f}")' "$1"
+  python3 - "$1" <<'PY'
+import json, statistics as s, sys
+p = json.load(open(sys.argv[1]))["poses"]
+print("%.2f / %.2f" % (s.median(e["t_err_cm"] for e in p), s.median(e["r_err_deg"] for e in p)))
+PY
 }
 
 for seed in $SEEDS; do
