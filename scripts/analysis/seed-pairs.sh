@@ -44,6 +44,10 @@ if [ ! -f "$uncast/manifest.json" ]; then
   python3 scripts/analysis/uncast.py "$at_test" "$uncast" "$r" "$g" "$b"
 fi
 
+job_dir() {  # variant seed setting -> the job's folder
+  if [ "$3" = default ]; then echo "$OUT/$1-s$2"; else echo "$OUT/$1-s$2-$3"; fi
+}
+
 median() {  # poses.json -> "t_cm / r_deg"
   python3 - "$1" <<'PY'
 import json, statistics as s, sys
@@ -55,7 +59,7 @@ PY
 for seed in $SEEDS; do
   for setting in $SETTINGS; do
     for variant in grloc apr; do
-      job="$OUT/$variant-s$seed"; [ "$setting" = default ] || job="$job-$setting"
+      job=$(job_dir "$variant" "$seed" "$setting")
       # test.json is written only after the fit has finished; a fit rerun resumes after its
       # last finished epoch.
       if [ ! -f "$job/test.json" ]; then
@@ -77,7 +81,9 @@ done
   echo "| setting | seed | network | test photos | renders at the test poses | photos, cast undone |"
   echo "|---|---|---|---|---|---|"
   for seed in $SEEDS; do for setting in $SETTINGS; do for variant in grloc apr; do
-    job="$OUT/$variant-s$seed"; [ "$setting" = default ] || job="$job-$setting"
+    job=$(job_dir "$variant" "$seed" "$setting")
     echo "| $setting | $seed | $variant | $(median "$job/test.json") | $(median "$job/at-test.json") | $(median "$job/uncast.json") |"
   done; done; done
-} | tee "$OUT/pairs.md"
+} > "$OUT/pairs.md.tmp"
+mv "$OUT/pairs.md.tmp" "$OUT/pairs.md"
+cat "$OUT/pairs.md"
