@@ -4,6 +4,7 @@
 #   scripts/pipeline.sh                          # built-in procedural scene, CPU-sized (~26 min on 2 cores)
 #   SCENE_SEED=1 scripts/pipeline.sh --run runs/room1     # another procedural room
 #   SCENE_TRAIN_SEQUENCES=2 scripts/pipeline.sh --run runs/sparse # half the training paths
+#   SCENE_WB_SPREAD=0 scripts/pipeline.sh --run runs/nowb   # no white-balance cast between paths
 #   scripts/pipeline.sh --scene chess --data-root data      # a 7-Scenes scene on disk
 #   scripts/pipeline.sh --scene KingsCollege --data-root data   # a Cambridge scene on disk
 #
@@ -28,7 +29,7 @@ while [ $# -gt 0 ]; do
     --scene) scene="$2"; shift 2 ;;
     --data-root) data_root="$2"; shift 2 ;;
     --run) run="$2"; shift 2 ;;
-    -h|--help) sed -n '2,19p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,20p' "$0"; exit 0 ;;
     *) echo "pipeline: unknown argument $1 (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -38,7 +39,8 @@ if [ "$scene" = procedural ]; then
   : "${SCENE_WIDTH:=160}" "${SCENE_HEIGHT:=120}" "${SCENE_FRAMES:=100}" "${SCENE_SEED:=0}"
   # SCENE_TRAIN_SEQUENCES (unset: synth make-scene's default, 4) training sequences of
   # SCENE_FRAMES each; the test sequence is the one after them, so another count is another
-  # test path too.
+  # test path too. SCENE_WB_SPREAD (unset: make-scene's default, 0.04) is each sequence's
+  # white-balance spread; 0 is the control scene without the casts between paths.
   # Fit: 1500 steps, 40k Gaussians (27.6-28.0 dB colour-corrected, 1.35 cm median depth error on
   # the held-out sequence; 20k reached 27.17 dB / 1.82 cm: BENCHMARKS.md, "synth fit"). The
   # larger model is what lets refine correct the network's poses (BENCHMARKS.md, "refine",
@@ -148,7 +150,8 @@ if [ "$scene" = procedural ]; then
   scene_dir="$run/scene"
   stage make-scene "$scene_dir" "$bin/synth" make-scene --out "$scene_dir" \
     --width "$SCENE_WIDTH" --height "$SCENE_HEIGHT" --frames "$SCENE_FRAMES" --seed "$SCENE_SEED" \
-    ${SCENE_TRAIN_SEQUENCES:+--train-sequences "$SCENE_TRAIN_SEQUENCES"}
+    ${SCENE_TRAIN_SEQUENCES:+--train-sequences "$SCENE_TRAIN_SEQUENCES"} \
+    ${SCENE_WB_SPREAD:+--white-balance-spread "$SCENE_WB_SPREAD"}
   scene_args=(--scene "$scene_dir")
 else
   # Cambridge images are resized to this height (DSAC*/ACE/RAP: 480); 7-Scenes ignores it.

@@ -46,6 +46,11 @@ pub struct Args {
     /// Exposure drift amplitude within a sequence (log gain) [default: 0.15].
     #[arg(long)]
     pub exposure_drift: Option<f64>,
+    /// Spread of each sequence's per-channel white balance gain, relative [default: 0.04]. 0
+    /// makes the default scene with every sequence at neutral white balance and nothing else
+    /// changed (a control for the colour cast between the training and test paths).
+    #[arg(long)]
+    pub white_balance_spread: Option<f64>,
     /// Vignetting: relative brightness loss at the corners [default: 0.3].
     #[arg(long)]
     pub vignetting: Option<f64>,
@@ -62,6 +67,9 @@ impl Args {
         let mut sensor = if self.clean { SensorConfig::clean() } else { SensorConfig::default() };
         if let Some(v) = self.exposure_drift {
             sensor.exposure_drift = v;
+        }
+        if let Some(v) = self.white_balance_spread {
+            sensor.white_balance_spread = v;
         }
         if let Some(v) = self.vignetting {
             sensor.vignetting = v;

@@ -144,7 +144,10 @@ const DRIFT_SHARES: (f64, f64) = (0.7, 0.3);
 
 impl SequenceExposure {
     pub fn random(config: &SensorConfig, rng: &mut impl Rng) -> Self {
-        let spread = |rng: &mut _, s: f64| if s > 0.0 { uniform(rng, -s, s) } else { 0.0 };
+        // Every spread draws, zero or not: a scene made with one knob at zero keeps the rest of
+        // its sequences' draws, so it differs from the default scene in that effect alone (the
+        // `--white-balance-spread 0` control). `uniform(-0, 0)` is exactly 0.
+        let spread = |rng: &mut _, s: f64| uniform(rng, -s, s);
         let base = spread(rng, config.exposure_spread).exp();
         let white_balance = [
             1.0 + spread(rng, config.white_balance_spread),
@@ -280,5 +283,23 @@ mod tests {
         assert!(hi <= bound && lo >= 1.0 / bound);
         let clean = SequenceExposure::random(&SensorConfig::clean(), &mut rand_pcg::Pcg64::seed_from_u64(2));
         assert_eq!(clean.gain(0.3), 1.0);
+    }
+
+    #[test]
+    fn a_zero_white_balance_spread_changes_the_white_balance_alone() {
+        let cfg = SensorConfig::default();
+        let control = SensorConfig { white_balance_spread: 0.0, ..cfg };
+        for seed in 0..8 {
+            let e = SequenceExposure::random(&cfg, &mut rand_pcg::Pcg64::seed_from_u64(seed));
+            let c = SequenceExposure::random(&control, &mut rand_pcg::Pcg64::seed_from_u64(seed));
+            assert_eq!(c.white_balance, [1.0; 3]);
+            assert!(e.white_balance.iter().any(|g| (g - 1.0).abs() > 1e-3), "{:?}", e.white_balance);
+            assert!(e.white_balance.iter().all(|g| (g - 1.0).abs() <= cfg.white_balance_spread));
+            // The same base exposure and drift: the draws after the white balance are the same.
+            for i in 0..=10 {
+                let s = i as f64 / 10.0;
+                assert_eq!(c.gain(s), e.gain(s), "seed {seed}, s {s}");
+            }
+        }
     }
 }
