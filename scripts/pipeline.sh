@@ -39,7 +39,7 @@ if [ "$scene" = procedural ]; then
   : "${SCENE_WIDTH:=160}" "${SCENE_HEIGHT:=120}" "${SCENE_FRAMES:=100}" "${SCENE_SEED:=0}"
   # SCENE_TRAIN_SEQUENCES (unset: synth make-scene's default, 4) training sequences of
   # SCENE_FRAMES each; the test sequence is the one after them, so another count is another
-  # test path too. SCENE_WB_SPREAD (unset: make-scene's default, 0.04) is each sequence's
+  # test path too. SCENE_WB_SPREAD (unset: make-scene's default) is each sequence's
   # white-balance spread; 0 is the control scene without the casts between paths.
   # Fit: 1500 steps, 40k Gaussians (27.6-28.0 dB colour-corrected, 1.35 cm median depth error on
   # the held-out sequence; 20k reached 27.17 dB / 1.82 cm: BENCHMARKS.md, "synth fit"). The
