@@ -81,7 +81,9 @@ def rap(train, _seq, views, rng):
 
 def interpolation(radius_cm, max_deg, trans, rot, other_sequence):
     """Pose i: training pose a = i mod n and a partner b drawn among the training poses within
-    radius_cm and max_deg of it (of another sequence if other_sequence), at t ~ U(0, 1)."""
+    radius_cm and max_deg of it (of another sequence if other_sequence), at t ~ U(0, 1).
+    No clamp as RAP's: a blend of two training centres lies inside their box, and the noise
+    (at most 10 cm here) stays within RAP's 20 cm padding of it."""
 
     def sample(train, seq, views, rng):
         t, r = train[:, :3, 3], train[:, :3, :3]
