@@ -311,6 +311,41 @@ pub const BAR_SIZE: (u32, u32) = (1200, 500);
 /// Gap on each side of a bar, pixels.
 const BAR_GAP_PX: u32 = 8;
 
+/// The x axis of a bar chart: `n` equal slots over [0, n], slot `i` spanning [i, i + 1], its
+/// key point (tick and label) at the centre. plotters' `(0..n).into_segmented()` has n + 1
+/// slots (the integer range is inclusive), which left an empty slot right of the last bar, and
+/// `(0..n - 1)` maps a single row to the wrong pixel (its one-value range ignores the offset).
+#[derive(Clone, Copy, Debug)]
+struct BarSlots(usize);
+
+impl plotters::coord::ranged1d::Ranged for BarSlots {
+    type FormatOption = plotters::coord::ranged1d::NoDefaultFormatting;
+    type ValueType = f64;
+
+    fn map(&self, value: &f64, (lo, hi): (i32, i32)) -> i32 {
+        lo + ((hi - lo) as f64 * value / self.0.max(1) as f64).round() as i32
+    }
+
+    fn key_points<H: plotters::coord::ranged1d::KeyPointHint>(&self, hint: H) -> Vec<f64> {
+        // All slots or none: a subset of labels would name the wrong bars' neighbours.
+        if hint.max_num_points() < self.0 {
+            return Vec::new();
+        }
+        (0..self.0).map(|i| i as f64 + 0.5).collect()
+    }
+
+    fn range(&self) -> std::ops::Range<f64> {
+        0.0..self.0 as f64
+    }
+}
+
+impl plotters::coord::ranged1d::ValueFormatter<f64> for BarSlots {
+    /// Unlabelled by default: the chart names its slots with `x_label_formatter`.
+    fn format(_value: &f64) -> String {
+        String::new()
+    }
+}
+
 /// Two bar panels, translation (cm) and rotation (deg), one bar per row of `rows`
 /// (`(label, t_cm, r_deg)`), e.g. an ablation table; labels are drawn under the bars.
 pub fn bar_pairs_png(path: &Path, title: &str, rows: &[(String, f64, f64)]) -> Result<()> {
@@ -329,24 +364,21 @@ pub fn bar_pairs_png(path: &Path, title: &str, rows: &[(String, f64, f64)]) -> R
             if text {
                 builder.caption(unit, ("sans-serif", 18)).x_label_area_size(40).y_label_area_size(60);
             }
-            // Segmented x axis: one segment per row, its label at the segment's centre.
-            let mut chart = builder.build_cartesian_2d((0..rows.len()).into_segmented(), 0.0..top).map_err(plot_err)?;
+            // One slot per row, its label at the slot's centre.
+            let mut chart = builder.build_cartesian_2d(BarSlots(rows.len()), 0.0..top).map_err(plot_err)?;
             let labels: Vec<String> = rows.iter().map(|r| r.0.clone()).collect();
-            let formatter = |x: &SegmentValue<usize>| match x {
-                SegmentValue::CenterOf(i) => labels.get(*i).cloned().unwrap_or_default(),
-                _ => String::new(),
-            };
+            let formatter = |x: &f64| labels.get(x.floor() as usize).cloned().unwrap_or_default();
             let mut mesh = chart.configure_mesh();
             mesh.disable_x_mesh();
             if text {
-                mesh.x_labels(rows.len() + 1).x_label_formatter(&formatter);
+                mesh.x_labels(rows.len()).x_label_formatter(&formatter);
             } else {
                 mesh.x_labels(0).y_labels(0);
             }
             mesh.draw().map_err(plot_err)?;
             chart
                 .draw_series(values.iter().enumerate().map(|(i, v)| {
-                    let mut bar = Rectangle::new([(SegmentValue::Exact(i), 0.0), (SegmentValue::Exact(i + 1), *v)], colour(i).filled());
+                    let mut bar = Rectangle::new([(i as f64, 0.0), ((i + 1) as f64, *v)], colour(i).filled());
                     bar.set_margin(0, 0, BAR_GAP_PX, BAR_GAP_PX);
                     bar
                 }))
@@ -358,7 +390,9 @@ pub fn bar_pairs_png(path: &Path, title: &str, rows: &[(String, f64, f64)]) -> R
 
 #[cfg(test)]
 mod tests {
-    use super::tick_label;
+    use super::{bar_pairs_png, colour, tick_label, BarSlots, BAR_SIZE};
+    use plotters::style::RGBColor;
+    use plotters::coord::ranged1d::Ranged;
 
     #[test]
     fn ticks_read_as_written_by_hand() {
@@ -366,5 +400,50 @@ mod tests {
         for (v, want) in cases {
             assert_eq!(tick_label(&v), want, "{v}");
         }
+    }
+
+    #[test]
+    fn bar_slots_split_the_axis_into_n_equal_slots() {
+        for n in 1..=5usize {
+            let slots = BarSlots(n);
+            assert_eq!(slots.map(&0.0, (40, 540)), 40);
+            assert_eq!(slots.map(&(n as f64), (40, 540)), 540, "n = {n}");
+            let ticks = slots.key_points(n);
+            assert_eq!(ticks.len(), n);
+            for (i, t) in ticks.iter().enumerate() {
+                assert_eq!(slots.map(t, (0, 100 * n as i32)), 100 * i as i32 + 50);
+            }
+            assert!(slots.key_points(0).is_empty());
+        }
+    }
+
+    /// The columns of the left panel (translation) that hold bar `i`'s colour.
+    fn bar_columns(img: &image::RgbImage, i: usize) -> (u32, u32) {
+        let RGBColor(r, g, b) = colour(i);
+        let cols: Vec<u32> = (0..img.width() / 2).filter(|&x| (0..img.height()).any(|y| img.get_pixel(x, y).0 == [r, g, b])).collect();
+        (*cols.first().expect("bar drawn"), *cols.last().unwrap())
+    }
+
+    #[test]
+    fn bars_are_equal_and_the_last_one_ends_at_the_plot_edge() {
+        let dir = std::env::temp_dir().join(format!("grloc-bars-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for n in [1usize, 2, 5] {
+            let rows: Vec<(String, f64, f64)> = (0..n).map(|i| (format!("row {i}"), 10.0, 1.0 + i as f64)).collect();
+            let path = dir.join(format!("bars-{n}.png"));
+            bar_pairs_png(&path, "bars", &rows).unwrap();
+            let img = image::open(&path).unwrap().to_rgb8();
+            assert_eq!(img.dimensions(), BAR_SIZE);
+            let spans: Vec<(u32, u32)> = (0..n).map(|i| bar_columns(&img, i)).collect();
+            let width = |s: &(u32, u32)| s.1 - s.0;
+            for s in &spans {
+                assert!(width(s).abs_diff(width(&spans[0])) <= 2, "n = {n}: {spans:?}");
+            }
+            // The panel is BAR_SIZE.0 / 2 wide with a 15 px margin; the last bar stops one
+            // gap (8 px) short of the plot's right edge, not one slot short.
+            let right_gap = BAR_SIZE.0 / 2 - 1 - spans[n - 1].1;
+            assert!(right_gap <= 15 + 8 + 3, "n = {n}: the last bar ends {right_gap} px from the panel edge ({spans:?})");
+        }
+        std::fs::remove_dir_all(&dir).ok();
     }
 }
