@@ -346,10 +346,40 @@ impl plotters::coord::ranged1d::ValueFormatter<f64> for BarSlots {
     }
 }
 
-/// Two bar panels, translation (cm) and rotation (deg), one bar per row of `rows`
-/// (`(label, t_cm, r_deg)`), e.g. an ablation table; labels are drawn under the bars.
-pub fn bar_pairs_png(path: &Path, title: &str, rows: &[(String, f64, f64)]) -> Result<()> {
-    if rows.is_empty() {
+/// One bar of a [`bar_pairs_png`] chart: a label, its two values and, for a mean over several
+/// runs (an ablation row over seeds), the range of the runs it averages, drawn as a whisker.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Bar {
+    pub label: String,
+    pub t_cm: f64,
+    pub r_deg: f64,
+    /// (min, max) of the translation values averaged into `t_cm`; `None`: no whisker.
+    pub t_range: Option<(f64, f64)>,
+    /// (min, max) of the rotation values averaged into `r_deg`; `None`: no whisker.
+    pub r_range: Option<(f64, f64)>,
+}
+
+impl Bar {
+    /// A bar without whiskers.
+    pub fn new(label: impl Into<String>, t_cm: f64, r_deg: f64) -> Bar {
+        Bar { label: label.into(), t_cm, r_deg, t_range: None, r_range: None }
+    }
+
+    /// Panel `k`'s value (0: translation, 1: rotation), non-finite drawn as 0, and its range.
+    fn panel(&self, k: usize) -> (f64, Option<(f64, f64)>) {
+        let (v, range) = if k == 0 { (self.t_cm, self.t_range) } else { (self.r_deg, self.r_range) };
+        let finite = |x: f64| if x.is_finite() { x } else { 0.0 };
+        (finite(v), range.map(|(lo, hi)| (finite(lo), finite(hi))))
+    }
+}
+
+/// Half the width of a whisker's caps, as a fraction of a bar's slot.
+const WHISKER_CAP_HALF_SLOT: f64 = 0.15;
+
+/// Two bar panels, translation (cm) and rotation (deg), one bar per entry of `bars`, e.g. an
+/// ablation table; labels are drawn under the bars, a bar's range (if any) as a black whisker.
+pub fn bar_pairs_png(path: &Path, title: &str, bars: &[Bar]) -> Result<()> {
+    if bars.is_empty() {
         bail!("{}: no rows to plot", path.display());
     }
     let text = font_available();
@@ -357,40 +387,51 @@ pub fn bar_pairs_png(path: &Path, title: &str, rows: &[(String, f64, f64)]) -> R
         let body = if text { root.titled(title, ("sans-serif", 24)).map_err(plot_err)? } else { root.clone() };
         let panels = body.split_evenly((1, 2));
         for (k, (panel, unit)) in panels.iter().zip(["median translation error (cm)", "median rotation error (deg)"]).enumerate() {
-            let values: Vec<f64> = rows.iter().map(|r| if k == 0 { r.1 } else { r.2 }).map(|v| if v.is_finite() { v } else { 0.0 }).collect();
-            let top = values.iter().cloned().fold(0.0f64, f64::max).max(1e-6) * 1.1;
-            let mut builder = ChartBuilder::on(panel);
-            builder.margin(15);
-            if text {
-                builder.caption(unit, ("sans-serif", 18)).x_label_area_size(40).y_label_area_size(60);
-            }
-            // One slot per row, its label at the slot's centre.
-            let mut chart = builder.build_cartesian_2d(BarSlots(rows.len()), 0.0..top).map_err(plot_err)?;
-            let labels: Vec<String> = rows.iter().map(|r| r.0.clone()).collect();
-            let formatter = |x: &f64| labels.get(x.floor() as usize).cloned().unwrap_or_default();
-            let mut mesh = chart.configure_mesh();
-            mesh.disable_x_mesh();
-            if text {
-                mesh.x_labels(rows.len()).x_label_formatter(&formatter);
-            } else {
-                mesh.x_labels(0).y_labels(0);
-            }
-            mesh.draw().map_err(plot_err)?;
-            chart
-                .draw_series(values.iter().enumerate().map(|(i, v)| {
-                    let mut bar = Rectangle::new([(i as f64, 0.0), ((i + 1) as f64, *v)], colour(i).filled());
-                    bar.set_margin(0, 0, BAR_GAP_PX, BAR_GAP_PX);
-                    bar
-                }))
-                .map_err(plot_err)?;
+            draw_bar_panel(panel, unit, &bars.iter().map(|b| b.panel(k)).collect::<Vec<_>>(), bars, text)?;
         }
         Ok(())
     })
 }
 
+/// One panel of [`bar_pairs_png`]: `values[i]` is bar i's (value, range).
+fn draw_bar_panel(panel: &DrawingArea<BitMapBackend<'_>, Shift>, unit: &str, values: &[(f64, Option<(f64, f64)>)], bars: &[Bar], text: bool) -> Result<()> {
+    let highest = values.iter().map(|(v, range)| range.map_or(*v, |r| r.1.max(*v))).fold(0.0f64, f64::max);
+    let top = highest.max(1e-6) * 1.1;
+    let mut builder = ChartBuilder::on(panel);
+    builder.margin(15);
+    if text {
+        builder.caption(unit, ("sans-serif", 18)).x_label_area_size(40).y_label_area_size(60);
+    }
+    // One slot per bar, its label at the slot's centre.
+    let mut chart = builder.build_cartesian_2d(BarSlots(bars.len()), 0.0..top).map_err(plot_err)?;
+    let formatter = |x: &f64| bars.get(x.floor() as usize).map(|b| b.label.clone()).unwrap_or_default();
+    let mut mesh = chart.configure_mesh();
+    mesh.disable_x_mesh();
+    if text {
+        mesh.x_labels(bars.len()).x_label_formatter(&formatter);
+    } else {
+        mesh.x_labels(0).y_labels(0);
+    }
+    mesh.draw().map_err(plot_err)?;
+    chart
+        .draw_series(values.iter().enumerate().map(|(i, (v, _))| {
+            let mut bar = Rectangle::new([(i as f64, 0.0), ((i + 1) as f64, *v)], colour(i).filled());
+            bar.set_margin(0, 0, BAR_GAP_PX, BAR_GAP_PX);
+            bar
+        }))
+        .map_err(plot_err)?;
+    for (i, (_, range)) in values.iter().enumerate() {
+        let Some((lo, hi)) = *range else { continue };
+        let (x, half) = (i as f64 + 0.5, WHISKER_CAP_HALF_SLOT);
+        let lines = [vec![(x, lo), (x, hi)], vec![(x - half, lo), (x + half, lo)], vec![(x - half, hi), (x + half, hi)]];
+        chart.draw_series(lines.into_iter().map(|l| PathElement::new(l, BLACK.stroke_width(2)))).map_err(plot_err)?;
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
-    use super::{bar_pairs_png, colour, tick_label, BarSlots, BAR_SIZE};
+    use super::{bar_pairs_png, colour, tick_label, Bar, BarSlots, BAR_SIZE};
     use plotters::style::RGBColor;
     use plotters::coord::ranged1d::Ranged;
 
@@ -429,7 +470,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("grloc-bars-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         for n in [1usize, 2, 5] {
-            let rows: Vec<(String, f64, f64)> = (0..n).map(|i| (format!("row {i}"), 10.0, 1.0 + i as f64)).collect();
+            let rows: Vec<Bar> = (0..n).map(|i| Bar::new(format!("row {i}"), 10.0, 1.0 + i as f64)).collect();
             let path = dir.join(format!("bars-{n}.png"));
             bar_pairs_png(&path, "bars", &rows).unwrap();
             let img = image::open(&path).unwrap().to_rgb8();
@@ -445,5 +486,50 @@ mod tests {
             assert!(right_gap <= 15 + 8 + 3, "n = {n}: the last bar ends {right_gap} px from the panel edge ({spans:?})");
         }
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// The rows of column `x` whose pixel is `rgb`.
+    fn rows_of(img: &image::RgbImage, x: u32, rgb: [u8; 3]) -> Vec<u32> {
+        (0..img.height()).filter(|&y| img.get_pixel(x, y).0 == rgb).collect()
+    }
+
+    #[test]
+    fn a_whisker_spans_its_range_at_the_bars_scale() {
+        let dir = std::env::temp_dir().join(format!("grloc-whiskers-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        // Bar 0: mean 10 over runs from 6 to 14; bar 1: no range; the axis tops at 14 * 1.1.
+        let bars = [Bar { t_range: Some((6.0, 14.0)), r_range: Some((1.0, 3.0)), ..Bar::new("mean", 10.0, 2.0) }, Bar::new("single", 5.0, 1.0)];
+        let path = dir.join("whiskers.png");
+        bar_pairs_png(&path, "whiskers", &bars).unwrap();
+        let img = image::open(&path).unwrap().to_rgb8();
+        std::fs::remove_dir_all(&dir).ok();
+        let (left, right) = bar_columns(&img, 0);
+        let centre = (left + right) / 2;
+        // The bar's height, read a few columns beside the whisker, is 10 units.
+        let RGBColor(r, g, b) = colour(0);
+        let fill = rows_of(&img, centre + 4, [r, g, b]);
+        let (bar_top, baseline) = (*fill.first().unwrap(), *fill.last().unwrap());
+        let px_per_unit = (baseline - bar_top + 1) as f64 / 10.0;
+        // The whisker: the run of black rows through the bar's top (6 < 10 < 14), which keeps
+        // the caption's text above and the axis line below out of it, spans 6 to 14.
+        let black = rows_of(&img, centre, [0, 0, 0]);
+        assert!(black.contains(&bar_top), "no whisker through the bar's top");
+        let (mut w_top, mut w_bottom) = (bar_top, bar_top);
+        while black.contains(&(w_top - 1)) {
+            w_top -= 1;
+        }
+        while black.contains(&(w_bottom + 1)) {
+            w_bottom += 1;
+        }
+        let span = (w_bottom - w_top) as f64 / px_per_unit;
+        assert!((span - 8.0).abs() < 0.15, "whisker spans {span} units, want 8");
+        let hi = (baseline as f64 - w_top as f64) / px_per_unit;
+        assert!((hi - 14.0).abs() < 0.15, "whisker top at {hi}, want 14");
+        // No whisker on the bar without a range.
+        let (l1, r1) = bar_columns(&img, 1);
+        let RGBColor(r, g, b) = colour(1);
+        let fill1 = rows_of(&img, (l1 + r1) / 2, [r, g, b]);
+        let bar1 = *fill1.first().unwrap()..*fill1.last().unwrap();
+        assert!(rows_of(&img, (l1 + r1) / 2, [0, 0, 0]).iter().all(|y| !bar1.contains(y) && !(bar_top..bar1.start).contains(y)), "a whisker on the bar without a range");
     }
 }

@@ -6,6 +6,7 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Result};
 use serde::Serialize;
+use synth::plots::Bar;
 use synth::poses::ErrorSummary;
 
 use crate::eval::{self, EvalArgs, SplitArg};
@@ -84,6 +85,20 @@ impl Spread {
         let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
         let max = |v: &[f64]| v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         Spread { seeds: group.len(), sd_t_cm: sample_sd(&t), sd_r_deg: sample_sd(&r), min_t_cm: min(&t), max_t_cm: max(&t), min_r_deg: min(&r), max_r_deg: max(&r) }
+    }
+}
+
+impl Row {
+    /// The row's bar in `ablation.png`; a seed mean's whiskers span its seeds' medians.
+    fn bar(&self) -> Bar {
+        let spread = self.spread.as_ref().filter(|s| s.seeds > 1);
+        Bar {
+            label: self.label.clone(),
+            t_cm: self.median_t_cm,
+            r_deg: self.median_r_deg,
+            t_range: spread.map(|s| (s.min_t_cm, s.max_t_cm)),
+            r_range: spread.map(|s| (s.min_r_deg, s.max_r_deg)),
+        }
     }
 }
 
@@ -243,9 +258,10 @@ fn write_outputs(dir: &std::path::Path, rows: &[Row]) -> Result<()> {
     let table = Table { rows, seed_means: if multi { seed_means(rows) } else { Vec::new() } };
     crate::write_file(&dir.join("ablation.json"), serde_json::to_string_pretty(&table)?.as_bytes())?;
     let plotted = if multi { table.seed_means.clone() } else { rows.to_vec() };
-    let bars: Vec<(String, f64, f64)> = plotted.iter().map(|r| (r.label.clone(), r.median_t_cm, r.median_r_deg)).collect();
+    let bars: Vec<Bar> = plotted.iter().map(Row::bar).collect();
     let png: PathBuf = dir.join("ablation.png");
-    synth::plots::bar_pairs_png(&png, "ablation: median error", &bars)?;
+    let title = if multi { "ablation: median error (bar: mean over seeds, whisker: their range)" } else { "ablation: median error" };
+    synth::plots::bar_pairs_png(&png, title, &bars)?;
     println!("wrote {}, ablation.json, ablation.png", dir.join("ablation.md").display());
     Ok(())
 }
@@ -284,6 +300,10 @@ mod tests {
         assert_eq!((s.seeds, s.min_t_cm, s.max_t_cm, s.min_r_deg, s.max_r_deg), (3, 146.8, 161.8, 44.36, 95.54));
         assert!(md.contains("| APR | 2 | 146.80/44.36 | 0.0% | | | |"), "{md}");
         assert!(md.contains("GRLoc / APR (seed means): 0.62x translation, 0.21x rotation"), "{md}");
+        // The plotted bar of a seed mean carries its seeds' range; a per-seed row has none.
+        assert_eq!(means[1].bar().t_range, Some((81.3, 105.3)));
+        assert_eq!(means[1].bar().r_range, Some((13.82, 17.94)));
+        assert_eq!(rows[0].bar(), Bar::new("APR", 161.8, 88.86));
     }
 
     #[test]
