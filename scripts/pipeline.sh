@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The whole GRLoc pipeline into one run folder; rerunning reuses every stage that finished.
 #
-#   scripts/pipeline.sh                          # built-in procedural scene, CPU-sized (~26 min on 2 cores)
+#   scripts/pipeline.sh                          # built-in procedural scene, CPU-sized (15-22 min on 2 cores)
 #   SCENE_SEED=1 scripts/pipeline.sh --run runs/room1     # another procedural room
 #   SCENE_TRAIN_SEQUENCES=2 scripts/pipeline.sh --run runs/sparse # half the training paths
 #   SCENE_WB_SPREAD=0 scripts/pipeline.sh --run runs/nowb   # no white-balance cast between paths

@@ -5,21 +5,12 @@
 // output of the run it reaches.
 // CPU twin: splat::fit::loss::loss_reference (a direct 2-D window sum, not separable).
 
-// Window radius: 11x11 window (INRIA 3DGS `ssim(window_size=11)`).
-const SSIM_RADIUS: i32 = 5;
+#include loss_window.wgsl
 
 @group(0) @binding(0) var<uniform> params: LossParams;
 @group(0) @binding(1) var<storage, read> render: array<f32>;             // [5][h][w]: rgb [h][w][3], alpha, depth
 @group(0) @binding(2) var<storage, read> target_rgb: array<f32>;         // [h][w][3]
 @group(0) @binding(3) var<storage, read_write> moments_h: array<f32>;    // [5 moments][3 channels][h][w]
-
-// Tap `k` of the window, 0 outside it.
-fn tap(k: i32) -> f32 {
-    if k < 0 || k > 2 * SSIM_RADIUS {
-        return 0.0;
-    }
-    return params.window[k / 4][k % 4];
-}
 
 fn render_rgb(j: u32) -> vec3<f32> {
     return vec3<f32>(render[3u * j], render[3u * j + 1u], render[3u * j + 2u]);

@@ -9,8 +9,7 @@
 // input row of the run's window loaded once for the whole run.
 // CPU twin: splat::fit::loss::loss_reference.
 
-// Window radius: 11x11 window (INRIA 3DGS `ssim(window_size=11)`).
-const SSIM_RADIUS: i32 = 5;
+#include loss_window.wgsl
 
 @group(0) @binding(0) var<uniform> params: LossParams;
 @group(0) @binding(1) var<storage, read> render: array<f32>;          // [5][h][w]: rgb [h][w][3], alpha, depth
@@ -19,14 +18,6 @@ const SSIM_RADIUS: i32 = 5;
 @group(0) @binding(4) var<storage, read> partials_h: array<f32>;      // [3 partials][3 channels][h][w] from loss_grad_blur_h
 @group(0) @binding(5) var<storage, read> terms: array<f32>;           // [8] from loss_reduce ([3]: valid depth pixels)
 @group(0) @binding(6) var<storage, read_write> grad: array<f32>;      // [5][h][w], layout of `render`
-
-// Tap `k` of the window, 0 outside it.
-fn tap(k: i32) -> f32 {
-    if k < 0 || k > 2 * SSIM_RADIUS {
-        return 0.0;
-    }
-    return params.window[k / 4][k % 4];
-}
 
 fn load3(plane: u32, n: u32, j: u32) -> vec3<f32> {
     return vec3<f32>(partials_h[(3u * plane) * n + j], partials_h[(3u * plane + 1u) * n + j],

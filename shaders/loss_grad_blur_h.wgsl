@@ -4,20 +4,11 @@
 // row, each input pixel loaded once for the whole run (as loss_blur_h.wgsl).
 // CPU twin: splat::fit::loss::loss_reference (the adjoint as a direct 2-D scatter).
 
-// Window radius: 11x11 window (INRIA 3DGS `ssim(window_size=11)`).
-const SSIM_RADIUS: i32 = 5;
+#include loss_window.wgsl
 
 @group(0) @binding(0) var<uniform> params: LossParams;
 @group(0) @binding(1) var<storage, read> partials: array<f32>;            // [3 partials][3 channels][h][w]
 @group(0) @binding(2) var<storage, read_write> partials_h: array<f32>;    // [3][3][h][w]
-
-// Tap `k` of the window, 0 outside it.
-fn tap(k: i32) -> f32 {
-    if k < 0 || k > 2 * SSIM_RADIUS {
-        return 0.0;
-    }
-    return params.window[k / 4][k % 4];
-}
 
 fn load3(plane: u32, n: u32, j: u32) -> vec3<f32> {
     return vec3<f32>(partials[(3u * plane) * n + j], partials[(3u * plane + 1u) * n + j],

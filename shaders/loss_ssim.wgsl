@@ -11,8 +11,7 @@
 //   dS/dE[xy]  = 2 A1 / (B1 B2)
 // CPU twin: splat::fit::loss::loss_reference.
 
-// Window radius: 11x11 window (INRIA 3DGS `ssim(window_size=11)`).
-const SSIM_RADIUS: i32 = 5;
+#include loss_window.wgsl
 // SSIM stabilisers C1 = (0.01 L)^2, C2 = (0.03 L)^2 with dynamic range L = 1 (Wang et al.
 // 2004; INRIA 3DGS `_ssim`).
 const SSIM_C1: f32 = 0.0001;
@@ -27,14 +26,6 @@ const SSIM_C2: f32 = 0.0009;
 @group(0) @binding(6) var<storage, read_write> group_sums: array<vec4<f32>>; // [num_groups]
 
 var<workgroup> red: array<vec4<f32>, WG_SIZE>;
-
-// Tap `k` of the window, 0 outside it.
-fn tap(k: i32) -> f32 {
-    if k < 0 || k > 2 * SSIM_RADIUS {
-        return 0.0;
-    }
-    return params.window[k / 4][k % 4];
-}
 
 fn load3(plane: u32, n: u32, j: u32) -> vec3<f32> {
     return vec3<f32>(moments_h[(3u * plane) * n + j], moments_h[(3u * plane + 1u) * n + j],

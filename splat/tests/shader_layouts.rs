@@ -24,6 +24,19 @@ fn every_shader_file_is_covered_by_a_spec() {
 }
 
 #[test]
+fn every_include_is_pulled_in_by_a_kernel() {
+    for (name, text) in splat::gpu::kernels::INCLUDES {
+        let users: Vec<&str> = all_specs().iter().filter(|s| s.source.lines().any(|l| l.trim() == format!("#include {name}"))).map(|s| s.file).collect();
+        assert!(!users.is_empty(), "{name} is #include'd by no kernel");
+        // The composed source carries the snippet's text (its first declaration line).
+        let first = text.lines().find(|l| !l.trim().is_empty() && !l.trim_start().starts_with("//") && !l.trim_start().starts_with('#')).unwrap();
+        for spec in all_specs().iter().filter(|s| users.contains(&s.file)) {
+            assert!(splat::gpu::kernels::compose(spec).contains(first), "{}: {name} not expanded", spec.file);
+        }
+    }
+}
+
+#[test]
 fn a_wrong_binding_declaration_is_caught() {
     // The checker itself must be able to fail: declare one binding too few.
     let spec = splat::gpu::kernels::KernelSpec {

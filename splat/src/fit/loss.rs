@@ -34,7 +34,7 @@ use crate::gpu::kernels::{shader, Binding, Kernel, KernelSpec};
 use crate::gpu::{buffers, grid, GpuContext, GpuError};
 
 /// SSIM window radius in pixels: an 11x11 window (INRIA 3DGS `ssim(window_size=11)`; Wang et
-/// al. 2004). Also `SSIM_RADIUS` in `shaders/loss_*.wgsl`.
+/// al. 2004). Also `SSIM_RADIUS` in `shaders/loss_window.wgsl`.
 pub const SSIM_RADIUS: usize = 5;
 /// SSIM window side.
 pub const SSIM_WINDOW: usize = 2 * SSIM_RADIUS + 1;

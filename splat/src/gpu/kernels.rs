@@ -43,7 +43,12 @@ pub const COMMON: &str = shader!("common.wgsl");
 
 /// Snippets that kernel files pull in with an `#include NAME` line: bindings and helpers that
 /// some kernels share (not a kernel themselves).
-pub const INCLUDES: &[(&str, &str)] = &[("sh_bands.wgsl", shader!("sh_bands.wgsl"))];
+pub const INCLUDES: &[(&str, &str)] = &[
+    ("sh_bands.wgsl", shader!("sh_bands.wgsl")),
+    ("rasterize_bindings.wgsl", shader!("rasterize_bindings.wgsl")),
+    ("rasterize_bwd_bindings.wgsl", shader!("rasterize_bwd_bindings.wgsl")),
+    ("loss_window.wgsl", shader!("loss_window.wgsl")),
+];
 
 use Binding::{Storage as R, StorageRw as W, Uniform as U};
 
@@ -266,26 +271,16 @@ pub fn compose(spec: &KernelSpec) -> String {
 }
 
 /// The full WGSL source of a kernel file: common declarations, then the file, with its
-/// `#include NAME` lines replaced by [`INCLUDES`] and its `#if FLAG` / `#else` / `#endif`
-/// lines (not nested) resolved for `features`.
+/// `#include NAME` lines replaced by [`INCLUDES`] (not nested) and then its `#if FLAG` /
+/// `#else` / `#endif` lines (not nested; an included snippet may hold them too) resolved for
+/// `features`.
 pub fn compose_with(spec: &KernelSpec, features: ShaderFeatures) -> String {
     let mut out = String::with_capacity(COMMON.len() + spec.source.len() + 1);
     out.push_str(COMMON);
     out.push('\n');
     let mut keep = true;
-    for line in spec.source.lines() {
+    for line in expand_includes(spec) {
         let t = line.trim();
-        if let Some(name) = t.strip_prefix("#include ") {
-            let (_, text) = INCLUDES
-                .iter()
-                .find(|(n, _)| *n == name.trim())
-                .unwrap_or_else(|| panic!("{}: unknown include `{name}`", spec.file));
-            if keep {
-                out.push_str(text);
-                out.push('\n');
-            }
-            continue;
-        }
         if let Some(flag) = t.strip_prefix("#if ") {
             keep = features
                 .flag(flag.trim())
@@ -303,6 +298,24 @@ pub fn compose_with(spec: &KernelSpec, features: ShaderFeatures) -> String {
         }
     }
     out
+}
+
+/// The kernel file's lines with each `#include NAME` line replaced by the snippet's lines.
+fn expand_includes(spec: &KernelSpec) -> Vec<&'static str> {
+    let mut lines = Vec::with_capacity(spec.source.lines().count());
+    for line in spec.source.lines() {
+        match line.trim().strip_prefix("#include ") {
+            Some(name) => {
+                let (_, text) = INCLUDES
+                    .iter()
+                    .find(|(n, _)| *n == name.trim())
+                    .unwrap_or_else(|| panic!("{}: unknown include `{name}`", spec.file));
+                lines.extend(text.lines());
+            }
+            None => lines.push(line),
+        }
+    }
+    lines
 }
 
 /// Parses and validates a kernel's source (one feature variant) with naga.
