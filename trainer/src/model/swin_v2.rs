@@ -48,7 +48,8 @@ pub struct SwinV2Config {
 
 impl SwinV2Config {
     /// CPU-sized: 1.5M parameters per branch (most of them in the last stage); a batch-8
-    /// training step of the two-branch network at 128x96 takes ~1.5 s on 2 cores (BENCHMARKS.md).
+    /// training step of the two-branch network at 128x96 takes 0.3-0.7 s on 2 cores with two flex
+    /// workers (BENCHMARKS.md, "trainer: training step and inference latency").
     pub fn nano() -> Self {
         Self { embed_dim: 32, depths: vec![1, 1, 2, 1], num_heads: vec![1, 2, 4, 8], window_size: 8, patch_size: 4, mlp_ratio: 4, drop_path: 0.0 }
     }
