@@ -387,14 +387,15 @@ pub fn bar_pairs_png(path: &Path, title: &str, bars: &[Bar]) -> Result<()> {
         let body = if text { root.titled(title, ("sans-serif", 24)).map_err(plot_err)? } else { root.clone() };
         let panels = body.split_evenly((1, 2));
         for (k, (panel, unit)) in panels.iter().zip(["median translation error (cm)", "median rotation error (deg)"]).enumerate() {
-            draw_bar_panel(panel, unit, &bars.iter().map(|b| b.panel(k)).collect::<Vec<_>>(), bars, text)?;
+            draw_bar_panel(panel, unit, bars, k, text)?;
         }
         Ok(())
     })
 }
 
-/// One panel of [`bar_pairs_png`]: `values[i]` is bar i's (value, range).
-fn draw_bar_panel(panel: &DrawingArea<BitMapBackend<'_>, Shift>, unit: &str, values: &[(f64, Option<(f64, f64)>)], bars: &[Bar], text: bool) -> Result<()> {
+/// Panel `k` of [`bar_pairs_png`] (0: translation, 1: rotation).
+fn draw_bar_panel(panel: &DrawingArea<BitMapBackend<'_>, Shift>, unit: &str, bars: &[Bar], k: usize, text: bool) -> Result<()> {
+    let values: Vec<(f64, Option<(f64, f64)>)> = bars.iter().map(|b| b.panel(k)).collect();
     let highest = values.iter().map(|(v, range)| range.map_or(*v, |r| r.1.max(*v))).fold(0.0f64, f64::max);
     let top = highest.max(1e-6) * 1.1;
     let mut builder = ChartBuilder::on(panel);
