@@ -2,6 +2,7 @@
 //! variant, and timm weights arriving in the right tensors from a hand-built safetensors file.
 use std::io::Write;
 
+use burn::module::Module;
 use burn::tensor::{Device, Distribution, Tensor};
 use trainer::model::grloc::grad_reverse;
 use trainer::model::swin_v2::{drop_path, relative_tables, SwinV2Config, WindowGeometry};
@@ -166,32 +167,43 @@ fn image_sizes_the_backbone_cannot_take_are_refused_by_name() {
     assert!(NetConfig::new(Variant::Grloc, "huge", 16, 256, 192).unwrap_err().contains("unknown backbone"));
 }
 
-/// timm's state-dict keys and shapes of the `nano` Swin-V2 (embed 32, depths 1,1,2,1, heads
-/// 1,2,4,8), written out by hand from timm's `swin_transformer_v2.py`, not from our module.
-fn timm_nano_tensors() -> Vec<(String, Vec<usize>)> {
+/// A Swin-V2 size as timm's `swin_transformer_v2.py` names it (patch 4, MLP ratio 4).
+struct TimmSize {
+    embed: usize,
+    depths: [usize; 4],
+    heads: [usize; 4],
+    window: usize,
+}
+
+/// The `nano` size (this project's; not in timm).
+const NANO: TimmSize = TimmSize { embed: 32, depths: [1, 1, 2, 1], heads: [1, 2, 4, 8], window: 8 };
+
+/// timm's state-dict keys and shapes of a Swin-V2 backbone (no classifier head), written out
+/// by hand from timm's `swin_transformer_v2.py`, not from our module.
+fn timm_backbone_tensors(size: &TimmSize) -> Vec<(String, Vec<usize>)> {
+    let e = size.embed;
     let mut t = vec![
-        ("patch_embed.proj.weight".to_string(), vec![32, 3, 4, 4]),
-        ("patch_embed.proj.bias".into(), vec![32]),
-        ("patch_embed.norm.weight".into(), vec![32]),
-        ("patch_embed.norm.bias".into(), vec![32]),
+        ("patch_embed.proj.weight".to_string(), vec![e, 3, 4, 4]),
+        ("patch_embed.proj.bias".into(), vec![e]),
+        ("patch_embed.norm.weight".into(), vec![e]),
+        ("patch_embed.norm.bias".into(), vec![e]),
     ];
-    let (depths, heads) = ([1, 1, 2, 1], [1, 2, 4, 8]);
     for i in 0..4 {
-        let c = 32usize << i;
+        let (c, heads) = (e << i, size.heads[i]);
         if i > 0 {
             t.push((format!("layers.{i}.downsample.reduction.weight"), vec![c, 2 * c]));
             t.push((format!("layers.{i}.downsample.norm.weight"), vec![c]));
             t.push((format!("layers.{i}.downsample.norm.bias"), vec![c]));
         }
-        for j in 0..depths[i] {
+        for j in 0..size.depths[i] {
             let p = format!("layers.{i}.blocks.{j}");
             for (name, shape) in [
-                ("attn.logit_scale", vec![heads[i], 1, 1]),
+                ("attn.logit_scale", vec![heads, 1, 1]),
                 ("attn.q_bias", vec![c]),
                 ("attn.v_bias", vec![c]),
                 ("attn.cpb_mlp.0.weight", vec![512, 2]),
                 ("attn.cpb_mlp.0.bias", vec![512]),
-                ("attn.cpb_mlp.2.weight", vec![heads[i], 512]),
+                ("attn.cpb_mlp.2.weight", vec![heads, 512]),
                 ("attn.qkv.weight", vec![3 * c, c]),
                 ("attn.proj.weight", vec![c, c]),
                 ("attn.proj.bias", vec![c]),
@@ -208,10 +220,43 @@ fn timm_nano_tensors() -> Vec<(String, Vec<usize>)> {
             }
         }
     }
-    t.push(("norm.weight".into(), vec![256]));
-    t.push(("norm.bias".into(), vec![256]));
-    t.push(("head.fc.weight".into(), vec![1000, 256])); // classifier: present in timm files, unused
+    t.push(("norm.weight".into(), vec![e << 3]));
+    t.push(("norm.bias".into(), vec![e << 3]));
     t
+}
+
+/// The `nano` file: its backbone and a classifier weight, which timm files hold and we skip.
+fn timm_nano_tensors() -> Vec<(String, Vec<usize>)> {
+    let mut t = timm_backbone_tensors(&NANO);
+    t.push(("head.fc.weight".into(), vec![1000, 256]));
+    t
+}
+
+/// `tiny`, `base` and `large` are timm's sizes: the hyper-parameters of timm's model
+/// definitions, every tensor a timm file holds (names and shapes) and, with the classifier head
+/// of the published weights, the parameter counts on timm's model cards.
+#[test]
+fn timm_sizes_ask_for_timms_tensors_and_have_timms_parameter_counts() {
+    // timm model name, hyper-parameters, classes of the published head, model-card Params (M).
+    let sizes = [
+        ("swinv2_tiny_window8_256", SwinV2Config::tiny(), TimmSize { embed: 96, depths: [2, 2, 6, 2], heads: [3, 6, 12, 24], window: 8 }, 1000, 28.3),
+        ("swinv2_base_window8_256", SwinV2Config::base(), TimmSize { embed: 128, depths: [2, 2, 18, 2], heads: [4, 8, 16, 32], window: 8 }, 1000, 87.9),
+        ("swinv2_large_window12_192.ms_in22k", SwinV2Config::large(), TimmSize { embed: 192, depths: [2, 2, 18, 2], heads: [6, 12, 24, 48], window: 12 }, 21841, 228.8),
+    ];
+    let device = Device::flex();
+    for (timm, config, size, classes, params_m) in sizes {
+        assert_eq!((config.embed_dim, config.depths.as_slice(), config.num_heads.as_slice(), config.window_size), (size.embed, &size.depths[..], &size.heads[..], size.window), "{timm}");
+        assert_eq!((config.patch_size, config.mlp_ratio), (4, 4), "{timm}");
+        let swin = config.init(&device);
+        let mut asked = weights::timm_tensors(&swin);
+        let mut expected = timm_backbone_tensors(&size);
+        asked.sort();
+        expected.sort();
+        assert_eq!(asked, expected, "{timm}: the tensors a load asks for");
+        let head = (size.embed << 3) * classes + classes;
+        let total = swin.num_params() + head;
+        assert!((total as f64 / 1e6 - params_m).abs() < 0.05, "{timm}: {total} parameters with the head, timm says {params_m}M");
+    }
 }
 
 /// Value of element `k` of tensor `name` in the hand-built file.
@@ -263,7 +308,7 @@ fn timm_safetensors_weights_arrive_in_the_right_tensors() {
     let tensors = timm_nano_tensors();
     write_safetensors(&file, &tensors, None, None);
     let device = Device::flex();
-    let swin = trainer::model::swin_v2::SwinV2Config::nano().init(&device);
+    let swin = SwinV2Config::nano().init(&device);
     let (swin, report) = weights::load_timm(swin, &file).unwrap();
     assert_eq!(report.loaded, tensors.len() - 1);
     assert_eq!(report.unused, vec!["head.fc.weight".to_string()]);
@@ -289,13 +334,13 @@ fn timm_safetensors_weights_arrive_in_the_right_tensors() {
 
     // A missing tensor and a wrong shape are named.
     write_safetensors(&file, &tensors, Some("layers.1.blocks.0.attn.v_bias"), None);
-    let err = weights::load_timm(trainer::model::swin_v2::SwinV2Config::nano().init(&device), &file).unwrap_err().to_string();
+    let err = weights::load_timm(SwinV2Config::nano().init(&device), &file).unwrap_err().to_string();
     assert!(err.contains("missing") && err.contains("layers.1.blocks.0.attn.v_bias"), "{err}");
     write_safetensors(&file, &tensors, None, Some("layers.0.blocks.0.mlp.fc1.weight"));
-    let err = weights::load_timm(trainer::model::swin_v2::SwinV2Config::nano().init(&device), &file).unwrap_err().to_string();
+    let err = weights::load_timm(SwinV2Config::nano().init(&device), &file).unwrap_err().to_string();
     assert!(err.contains("layers.0.blocks.0.mlp.fc1.weight") && err.contains("shape"), "{err}");
     std::fs::write(&file, b"not a safetensors file").unwrap();
-    let err = weights::load_timm(trainer::model::swin_v2::SwinV2Config::nano().init(&device), &file).unwrap_err().to_string();
+    let err = weights::load_timm(SwinV2Config::nano().init(&device), &file).unwrap_err().to_string();
     assert!(err.contains("swinv2_nano.safetensors"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -8,7 +8,7 @@
 use std::collections::{HashMap, HashSet};
 use std::path::Path;
 
-use burn::module::{Module, ModuleMapper, Param};
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
 use burn::tensor::{Tensor, TensorData};
 use safetensors::{Dtype, SafeTensors};
 
@@ -52,6 +52,46 @@ pub fn timm_name(path: &str) -> String {
         })
         .collect::<Vec<_>>()
         .join(".")
+}
+
+/// A 2-D `weight` is an `nn.Linear` weight (the only 2-D weights in these backbones).
+fn is_linear_weight(timm_name: &str, rank: usize) -> bool {
+    rank == 2 && timm_name.ends_with(".weight")
+}
+
+/// The shape timm stores for a burn parameter of shape `dims`: Linear weights are `[out, in]`.
+fn timm_shape(timm_name: &str, mut dims: Vec<usize>) -> Vec<usize> {
+    if is_linear_weight(timm_name, dims.len()) {
+        dims.reverse();
+    }
+    dims
+}
+
+/// Every tensor a timm file must hold for `module`: timm key and timm shape, in module order.
+/// What [`load_timm`] will ask the file for, without a file.
+pub fn timm_tensors<M: Module>(module: &M) -> Vec<(String, Vec<usize>)> {
+    let mut visitor = TimmLister { stack: Vec::new(), tensors: Vec::new() };
+    module.visit(&mut visitor);
+    visitor.tensors
+}
+
+struct TimmLister {
+    stack: Vec<String>,
+    tensors: Vec<(String, Vec<usize>)>,
+}
+
+impl ModuleVisitor for TimmLister {
+    fn enter_module(&mut self, name: &str, _container_type: &str) {
+        self.stack.push(name.to_string());
+    }
+    fn exit_module(&mut self, _name: &str, _container_type: &str) {
+        self.stack.pop();
+    }
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let name = timm_name(&self.stack.join("."));
+        let shape = timm_shape(&name, param.val().dims().to_vec());
+        self.tensors.push((name, shape));
+    }
 }
 
 /// Host copies of tensors: name -> (shape, f32 values).
@@ -116,16 +156,14 @@ impl ModuleMapper for TimmMapper<'_> {
             return param;
         };
         let current = param.val();
-        let expected = current.dims().to_vec();
-        let linear_weight = D == 2 && name.ends_with(".weight");
-        let file_shape: Vec<usize> = if linear_weight { vec![shape[1.min(shape.len() - 1)], shape[0]] } else { shape.clone() };
-        if file_shape != expected || (linear_weight && shape.len() != 2) {
+        let expected = timm_shape(&name, current.dims().to_vec());
+        if *shape != expected {
             self.error.get_or_insert(WeightsError::Shape { file: self.file.clone(), name, found: shape.clone(), expected });
             return param;
         }
         let device = current.device();
         let mut tensor = Tensor::<D>::from_data(TensorData::new(values.clone(), shape.clone()), &device);
-        if linear_weight {
+        if is_linear_weight(&name, D) {
             tensor = tensor.transpose();
         }
         self.used.insert(name);
