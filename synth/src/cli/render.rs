@@ -317,38 +317,51 @@ pub fn run(args: &Args) -> Result<()> {
         Some(SampleMaker::new(renderer, scene, setup.settings.grid, setup.settings.background))
     };
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    if let Some(maker) = maker {
+        render_todo(&setup, maker, dir, &todo, views, &mut m)?;
+    }
+    close_manifest(dir, &m, part)
+}
+
+/// Renders the `todo` shards (`views` samples) into `dir`, recording each in the manifest as it
+/// is written (so a kill resumes after the last whole shard), then prints the rates.
+fn render_todo(setup: &Setup, mut maker: SampleMaker, dir: &Path, todo: &[&ShardPlan], views: usize, m: &mut Manifest) -> Result<()> {
     let started = Instant::now();
     let mut depth_medians = Vec::new();
-    if let Some(mut maker) = maker {
-        let mut progress = Progress::new(views);
-        for shard in &todo {
-            let entry = render_shard(&setup, &mut maker, dir, shard, &mut progress, &mut depth_medians)?;
-            progress.line(format!("{}: {} samples, {:.1} MB", entry.file, entry.samples, entry.bytes as f64 / 1e6));
-            m.record(entry);
-            manifest::write_manifest(dir, &m)?;
-        }
-        progress.bar.finish_and_clear();
-        let t = maker.times;
-        let rate = |d: std::time::Duration| views as f64 / d.as_secs_f64().max(1e-9);
-        eprintln!(
-            "rendered {views} views in {:.1} s ({:.2} views/s): render {:.2} views/s, maps + inputs {:.1} views/s, write {:.1} views/s; {}",
-            started.elapsed().as_secs_f64(),
-            views as f64 / started.elapsed().as_secs_f64(),
-            rate(t.render),
-            rate(t.prepare),
-            rate(t.write),
-            maker.renderer.ctx.describe()
-        );
-        if let Some(d) = render::median(depth_medians) {
-            eprintln!("real frames: median over frames of the median |rendered - dataset depth| = {:.2} cm", d * 100.0);
-        }
+    let mut progress = Progress::new(views);
+    for shard in todo {
+        let entry = render_shard(setup, &mut maker, dir, shard, &mut progress, &mut depth_medians)?;
+        progress.line(format!("{}: {} samples, {:.1} MB", entry.file, entry.samples, entry.bytes as f64 / 1e6));
+        m.record(entry);
+        manifest::write_manifest(dir, m)?;
     }
-    let path = manifest::write_manifest(dir, &m)?;
+    progress.bar.finish_and_clear();
+    let t = maker.times;
+    let rate = |d: std::time::Duration| views as f64 / d.as_secs_f64().max(1e-9);
+    eprintln!(
+        "rendered {views} views in {:.1} s ({:.2} views/s): render {:.2} views/s, maps + inputs {:.1} views/s, write {:.1} views/s; {}",
+        started.elapsed().as_secs_f64(),
+        views as f64 / started.elapsed().as_secs_f64(),
+        rate(t.render),
+        rate(t.prepare),
+        rate(t.write),
+        maker.renderer.ctx.describe()
+    );
+    if let Some(d) = render::median(depth_medians) {
+        eprintln!("real frames: median over frames of the median |rendered - dataset depth| = {:.2} cm", d * 100.0);
+    }
+    Ok(())
+}
+
+/// Writes the manifest; a whole run (no `part`) is then checked complete and gets its contact
+/// sheet, a part says how to merge the parts.
+fn close_manifest(dir: &Path, m: &Manifest, part: Option<Part>) -> Result<()> {
+    let path = manifest::write_manifest(dir, m)?;
     match part {
         None => {
             m.check_complete(&path)?;
             m.check_files(dir, false)?;
-            let sheet = write_contact_sheet(dir, &m)?;
+            let sheet = write_contact_sheet(dir, m)?;
             eprintln!("{}: complete; {}", path.display(), sheet.display());
         }
         Some(p) => eprintln!(
