@@ -1,27 +1,49 @@
 // Backward of rasterize.wgsl (gsplat rasterize_to_pixels_bwd): one 16x16 workgroup per tile
 // walks its list back to front, recovering each pixel's transmittance from the final one,
 // and accumulates per-Gaussian gradients of the 2D mean, conic, opacity, colour and depth:
-// first into workgroup memory (compare-exchange on f32 bits), then into the global
-// gradient buffer with one atomic add per Gaussian and value per batch.
+// first into workgroup memory, then into the global gradient buffer with one atomic add per
+// Gaussian and value per batch. Floats by compare-exchange on their bits, or in the
+// deterministic mode (`#if DETERMINISTIC`) fixed-point word pairs by integer adds, the same
+// sums whatever order the subgroups and tiles land in (fixed_point.wgsl).
 // Inputs: the forward's outputs and per-pixel state, and the loss gradient w.r.t. the planar
 // outputs (rgb [h][w][3], alpha [h][w], depth [h][w]). CPU twin: finite differences of
 // splat::reference::render (splat/tests/gpu_backward.rs).
 
+#include fixed_point.wgsl
 #include rasterize_bwd_bindings.wgsl
 
 // Gaussians per batch: half the forward's, so that the batch and its accumulators fit the
-// WebGPU default of 16 KiB workgroup memory.
+// WebGPU default of 16 KiB workgroup memory (a quarter with two words per fixed-point value).
+#if DETERMINISTIC
+const BWD_BATCH: u32 = 64u;
+const ACC_WORDS: u32 = 2u;
+#else
 const BWD_BATCH: u32 = 128u;
+const ACC_WORDS: u32 = 1u;
+#endif
 
 var<workgroup> wg_xy_opacity: array<vec4<f32>, BWD_BATCH>; // xy, opacity, depth
 var<workgroup> wg_conic: array<vec4<f32>, BWD_BATCH>;
 var<workgroup> wg_color: array<vec4<f32>, BWD_BATCH>;
 var<workgroup> wg_ids: array<u32, BWD_BATCH>;
-var<workgroup> wg_acc: array<atomic<u32>, BWD_BATCH * V_STRIDE>;
+var<workgroup> wg_acc: array<atomic<u32>, BWD_BATCH * V_STRIDE * ACC_WORDS>;
 var<workgroup> wg_range: vec2<u32>;
 var<workgroup> wg_max_last: atomic<u32>;
 var<workgroup> wg_max_last_snapshot: u32;
 
+#if DETERMINISTIC
+fn shared_add(i: u32, v: f32) {
+    let w = to_fixed(v, accum_shift);
+    let old = atomicAdd(&wg_acc[2u * i], w.x);
+    atomicAdd(&wg_acc[2u * i + 1u], w.y + fixed_carry(old, w.x));
+}
+
+// Adds accumulator slot j of the batch into the global sums.
+fn flush_slot(g: u32, j: u32) {
+    let w = vec2<u32>(atomicLoad(&wg_acc[2u * j]), atomicLoad(&wg_acc[2u * j + 1u]));
+    global_add_fixed(g * V_STRIDE + j % V_STRIDE, w);
+}
+#else
 fn shared_add(i: u32, v: f32) {
     var old = atomicLoad(&wg_acc[i]);
     loop {
@@ -32,6 +54,15 @@ fn shared_add(i: u32, v: f32) {
         old = r.old_value;
     }
 }
+
+// Adds accumulator slot j of the batch into the global sums.
+fn flush_slot(g: u32, j: u32) {
+    let v = bitcast<f32>(atomicLoad(&wg_acc[j]));
+    if v != 0.0 {
+        global_add(g * V_STRIDE + j % V_STRIDE, v);
+    }
+}
+#endif
 
 // Adds one Gaussian's gradient (the layout of `v_projected`) into the batch accumulators.
 fn add_grads(k: u32, a: vec4<f32>, b: vec4<f32>, c: vec2<f32>) {
@@ -51,6 +82,7 @@ fn rasterize_bwd(@builtin(workgroup_id) wid: vec3<u32>,
                  @builtin(subgroup_invocation_id) subgroup_lane: u32,
 #endif
                  @builtin(local_invocation_index) lid: u32) {
+    load_accum_shift();
     let tile = wid.y * camera.tile_count.x + wid.x;
     let pix = wid.xy * TILE_SIZE + vec2<u32>(lid % TILE_SIZE, lid / TILE_SIZE);
     let inside = pix.x < camera.img_size.x && pix.y < camera.img_size.y;
@@ -109,7 +141,7 @@ fn rasterize_bwd(@builtin(workgroup_id) wid: vec3<u32>,
             wg_conic[lid] = vec4<f32>(pr.conic, 0.0);
             wg_color[lid] = colors[g];
         }
-        for (var j = lid; j < BWD_BATCH * V_STRIDE; j += TILE_SIZE * TILE_SIZE) {
+        for (var j = lid; j < BWD_BATCH * V_STRIDE * ACC_WORDS; j += TILE_SIZE * TILE_SIZE) {
             atomicStore(&wg_acc[j], 0u);
         }
         workgroupBarrier();
@@ -178,10 +210,7 @@ fn rasterize_bwd(@builtin(workgroup_id) wid: vec3<u32>,
         }
         workgroupBarrier();
         for (var j = lid; j < batch_len * V_STRIDE; j += TILE_SIZE * TILE_SIZE) {
-            let v = bitcast<f32>(atomicLoad(&wg_acc[j]));
-            if v != 0.0 {
-                global_add(wg_ids[j / V_STRIDE] * V_STRIDE + j % V_STRIDE, v);
-            }
+            flush_slot(wg_ids[j / V_STRIDE], j);
         }
         batch_end = batch_start;
     }

@@ -5,12 +5,14 @@
 // pixel's transmittance from the final one, sums each Gaussian's gradient over the lane's
 // pixels and then the subgroup (`subgroupAdd`, or the broadcast sums of `#if LANE_SUMS` on
 // subgroups of exactly SG_BATCH lanes; skipped where no pixel of the subgroup is touched), and
-// the lane that fetched the Gaussian adds the sums into the global gradient buffer. No barrier,
+// the lane that fetched the Gaussian adds the sums into the global gradient buffer (float
+// atomics, or fixed point in the deterministic mode: rasterize_bwd_bindings.wgsl). No barrier,
 // no workgroup memory.
 // Inputs: the forward's outputs and per-pixel state, and the loss gradient w.r.t. the planar
 // outputs (rgb [h][w][3], alpha [h][w], depth [h][w]). CPU twin: finite differences of
 // splat::reference::render (splat/tests/gpu_backward.rs).
 
+#include fixed_point.wgsl
 #include rasterize_bwd_bindings.wgsl
 
 // Gaussians fetched per step, one per lane (as rasterize_subgroup.wgsl).
@@ -196,6 +198,7 @@ fn step_quad(w: QuadWalk, px_a: PixelIn, px_b: PixelIn, px_c: PixelIn, px_d: Pix
 fn rasterize_bwd(@builtin(workgroup_id) wid: vec3<u32>,
                  @builtin(subgroup_invocation_id) lane: u32,
                  @builtin(local_invocation_index) lid: u32) {
+    load_accum_shift();
     let tile = wid.y * camera.tile_count.x + wid.x;
     let pix_a = wid.xy * TILE_SIZE + vec2<u32>(lid % TILE_SIZE, lid / TILE_SIZE);
     let dy = vec2<u32>(0u, TILE_SIZE / PIXELS_PER_LANE);

@@ -159,10 +159,11 @@ pub struct PhotometricTrace {
 
 impl Photometric {
     pub fn new(renderer: &Renderer, scene: &GpuScene) -> Self {
-        let features = splat::gpu::kernels::ShaderFeatures::of(&renderer.ctx);
+        // Fixed-point sums: a refinement repeats to the bit (splat::backward).
+        let features = splat::gpu::kernels::ShaderFeatures { deterministic: true, ..splat::gpu::kernels::ShaderFeatures::of(&renderer.ctx) };
         Photometric {
             backward: Backward::new(&renderer.ctx.device, features),
-            grads: Gradients::new(&renderer.ctx.device, scene.num_gaussians, scene.sh_degree),
+            grads: Gradients::new(&renderer.ctx.device, scene.num_gaussians, scene.sh_degree, features.deterministic),
         }
     }
 

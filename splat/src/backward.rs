@@ -2,13 +2,20 @@
 //! planes (rgb, alpha, depth) to gradients of every Gaussian parameter and of the camera's
 //! world-to-camera transform.
 //!
-//! Stages: `rasterize_bwd.wgsl` (per tile, back to front; float atomics into
-//! `[n][10]` projected-space gradients) → `project_bwd.wgsl` (means, log-scales, quaternions,
-//! opacity logits, pose partial sums) → `sh_bwd.wgsl` (SH coefficients, and the view
-//! direction's share of the means' gradient). The frame must be the last one the
-//! [`Renderer`] encoded.
+//! Stages: `rasterize_bwd.wgsl` (per tile, back to front; atomics into `[n][10]`
+//! projected-space gradients) → `project_bwd.wgsl` (means, log-scales, quaternions, opacity
+//! logits, pose partial sums) → `sh_bwd.wgsl` (SH coefficients, and the view direction's
+//! share of the means' gradient). The frame must be the last one the [`Renderer`] encoded.
+//!
+//! Float atomics sum a Gaussian's per-pixel gradients in whatever order the threads land, so
+//! two runs differ in the last bits, and a fit, whose MCMC steps sample from the opacities,
+//! drifts apart from there. The deterministic mode ([`ShaderFeatures::deterministic`]) sums
+//! in 64-bit fixed point instead (`fixed_point.wgsl`, twin [`crate::fixed_point`]):
+//! `grad_abs_max.wgsl` finds the frame's largest |d loss / d pixel|, which sets the scale;
+//! the rasterizer's backward adds integers, which is order-free; `fixed_to_float.wgsl` turns
+//! the sums back into the `[n][10]` floats the later stages read.
 
-use crate::constants::WG_SIZE;
+use crate::constants::{ABS_MAX_RUN, WG_SIZE};
 use crate::gaussians::{sh_band_floats, Gaussians, SH_REST_BANDS};
 use crate::gpu::kernels::{shader, Binding, Kernel, KernelSpec, ShaderFeatures};
 use crate::gpu::Rasterizer;
@@ -29,7 +36,7 @@ pub const RASTERIZE_BWD: KernelSpec = KernelSpec {
     file: "rasterize_bwd.wgsl",
     source: shader!("rasterize_bwd.wgsl"),
     entry: "rasterize_bwd",
-    bindings: &[CAMERA, R, R, R, R, R, R, R, R, W],
+    bindings: &[CAMERA, R, R, R, R, R, R, R, R, W, R],
 };
 /// [`RASTERIZE_BWD`]'s per-subgroup walk ([`crate::gpu::Rasterizer::Subgroup`]).
 pub const RASTERIZE_BWD_SUBGROUP: KernelSpec = KernelSpec {
@@ -37,6 +44,20 @@ pub const RASTERIZE_BWD_SUBGROUP: KernelSpec = KernelSpec {
     source: shader!("rasterize_bwd_subgroup.wgsl"),
     entry: "rasterize_bwd",
     bindings: RASTERIZE_BWD.bindings,
+};
+/// The largest |value| of the loss gradient, as f32 bits (the fixed-point scale).
+pub const GRAD_ABS_MAX: KernelSpec = KernelSpec {
+    file: "grad_abs_max.wgsl",
+    source: shader!("grad_abs_max.wgsl"),
+    entry: "grad_abs_max",
+    bindings: &[R, W],
+};
+/// Fixed-point sums back to f32.
+pub const FIXED_TO_FLOAT: KernelSpec = KernelSpec {
+    file: "fixed_to_float.wgsl",
+    source: shader!("fixed_to_float.wgsl"),
+    entry: "fixed_to_float",
+    bindings: &[R, R, W],
 };
 pub const PROJECT_BWD: KernelSpec = KernelSpec {
     file: "project_bwd.wgsl",
@@ -51,14 +72,19 @@ pub const SH_BWD: KernelSpec = KernelSpec {
     bindings: &[CAMERA, R, R, R, R, R, R, W, W, W, W, W],
 };
 /// The backward pass's kernels (registered in `gpu::kernels::REGISTRY`).
-pub const SPECS: &[&KernelSpec] = &[&RASTERIZE_BWD, &RASTERIZE_BWD_SUBGROUP, &PROJECT_BWD, &SH_BWD];
+pub const SPECS: &[&KernelSpec] = &[&RASTERIZE_BWD, &RASTERIZE_BWD_SUBGROUP, &GRAD_ABS_MAX, &FIXED_TO_FLOAT, &PROJECT_BWD, &SH_BWD];
 
 /// Gradient buffers for a scene of `n` Gaussians, laid out like the parameters.
 pub struct Gradients {
     pub n: u32,
     pub sh_degree: u32,
-    /// `[n][10]` projected-space gradients (accumulated with atomics; cleared every pass).
+    /// `[n][10]` projected-space gradients (accumulated with float atomics, or converted from
+    /// `v_fixed`; cleared every pass).
     pub v_projected: wgpu::Buffer,
+    /// `[n][10][2]` u32 fixed-point sums (the deterministic mode's; `None` otherwise).
+    pub v_fixed: Option<wgpu::Buffer>,
+    /// `[1]` f32 bits of the frame's largest |d loss / d pixel| (bound in both modes).
+    pub grad_max: wgpu::Buffer,
     pub means: wgpu::Buffer,
     pub log_scales: wgpu::Buffer,
     pub quats: wgpu::Buffer,
@@ -80,7 +106,8 @@ pub struct HostGradients {
 }
 
 impl Gradients {
-    pub fn new(device: &wgpu::Device, n: u32, sh_degree: u32) -> Self {
+    /// Buffers for `n` Gaussians; `deterministic` must match the [`Backward`] that fills them.
+    pub fn new(device: &wgpu::Device, n: u32, sh_degree: u32, deterministic: bool) -> Self {
         let n64 = n as u64;
         let workgroups = n.div_ceil(WG_SIZE).max(1);
         let band_floats = sh_band_floats(sh_degree);
@@ -88,6 +115,8 @@ impl Gradients {
             n,
             sh_degree,
             v_projected: buffers::storage(device, "v_projected", n64 * V_PROJECTED_STRIDE as u64 * 4),
+            v_fixed: deterministic.then(|| buffers::storage(device, "v_fixed", n64 * V_PROJECTED_STRIDE as u64 * 8)),
+            grad_max: buffers::storage(device, "grad_max", 4),
             means: buffers::storage(device, "v_means", n64 * 12),
             log_scales: buffers::storage(device, "v_log_scales", n64 * 12),
             quats: buffers::storage(device, "v_quats", n64 * 16),
@@ -124,11 +153,16 @@ pub struct Backward {
     rasterize_bwd: Kernel,
     project_bwd: Kernel,
     sh_bwd: Kernel,
+    /// The deterministic mode's scale and conversion kernels.
+    fixed: Option<(Kernel, Kernel)>,
 }
 
 impl Backward {
     pub fn new(device: &wgpu::Device, features: ShaderFeatures) -> Self {
         Backward {
+            fixed: features.deterministic.then(|| {
+                (Kernel::standalone_with(device, &GRAD_ABS_MAX, features), Kernel::standalone_with(device, &FIXED_TO_FLOAT, features))
+            }),
             rasterize_bwd: Kernel::standalone_with(
                 device,
                 match features.rasterizer {
@@ -155,8 +189,10 @@ impl Backward {
     ) {
         let frame = renderer.frame_buffers().expect("encode a forward frame before its backward pass");
         assert_eq!(grads.n, scene.num_gaussians, "gradient buffers are for another scene size");
+        assert_eq!(grads.v_fixed.is_some(), self.fixed.is_some(), "gradient buffers are for the other accumulation mode");
         let d = &renderer.ctx.device;
         let sorted_ids = &frame.isect_pairs[frame.tile_sort.result_index()].1;
+        let accum = grads.v_fixed.as_ref().unwrap_or(&grads.v_projected);
         let raster = self.rasterize_bwd.bind(
             d,
             &[
@@ -169,7 +205,8 @@ impl Backward {
                 &frame.out_last,
                 &frame.out_final_t,
                 v_image,
-                &grads.v_projected,
+                accum,
+                &grads.grad_max,
             ],
         );
         let project = self.project_bwd.bind(
@@ -205,18 +242,67 @@ impl Backward {
                 &grads.means,
             ],
         );
-        encoder.clear_buffer(&grads.v_projected, 0, None);
+        let fixed = self.fixed.as_ref().map(|(abs_max, to_float)| {
+            let scale = abs_max.bind(d, &[v_image, &grads.grad_max]);
+            let convert = to_float.bind(d, &[accum, &grads.grad_max, &grads.v_projected]);
+            (abs_max, scale, to_float, convert)
+        });
+        encoder.clear_buffer(accum, 0, None);
+        encoder.clear_buffer(&grads.grad_max, 0, None);
         let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("backward"), timestamp_writes: None });
         let (tx, ty) = crate::gpu::uniforms::tile_count(frame.width, frame.height);
         let per_gaussian = grid(scene.num_gaussians.div_ceil(WG_SIZE).max(1));
-        for (kernel, bind, (x, y)) in [
-            (&self.rasterize_bwd, &raster, (tx, ty)),
-            (&self.project_bwd, &project, per_gaussian),
-            (&self.sh_bwd, &sh, per_gaussian),
-        ] {
+        let mut stages = Vec::with_capacity(5);
+        if let Some((abs_max, scale, _, _)) = &fixed {
+            let values = (v_image.size() / 4) as u32;
+            stages.push((*abs_max, scale, grid(values.div_ceil(WG_SIZE * ABS_MAX_RUN).max(1))));
+        }
+        stages.push((&self.rasterize_bwd, &raster, (tx, ty)));
+        if let Some((_, _, to_float, convert)) = &fixed {
+            let values = scene.num_gaussians * V_PROJECTED_STRIDE as u32;
+            stages.push((*to_float, convert, grid(values.div_ceil(WG_SIZE).max(1))));
+        }
+        stages.push((&self.project_bwd, &project, per_gaussian));
+        stages.push((&self.sh_bwd, &sh, per_gaussian));
+        for (kernel, bind, (x, y)) in stages {
             pass.set_pipeline(&kernel.pipeline);
             pass.set_bind_group(0, bind, &[]);
             pass.dispatch_workgroups(x, y, 1);
         }
     }
+}
+
+/// `grad_abs_max.wgsl` on `values`, standalone (tests): the f32 bits of the largest |value|.
+pub fn abs_max_bits(ctx: &GpuContext, values: &[f32]) -> u32 {
+    let d = &ctx.device;
+    let kernel = Kernel::standalone(d, &GRAD_ABS_MAX);
+    let input = buffers::storage_init(d, "abs_max_values", values);
+    let out = buffers::storage(d, "abs_max_bits", 4);
+    let bind = kernel.bind(d, &[&input, &out]);
+    run_once(ctx, &kernel, &bind, (values.len() as u32).div_ceil(WG_SIZE * ABS_MAX_RUN));
+    buffers::read_buffer::<u32>(ctx, &out, 1)[0]
+}
+
+/// `fixed_to_float.wgsl` on (lo, hi) word pairs at the scale of `max_bits`, standalone (tests).
+pub fn fixed_to_float(ctx: &GpuContext, words: &[[u32; 2]], max_bits: u32) -> Vec<f32> {
+    let d = &ctx.device;
+    let kernel = Kernel::standalone(d, &FIXED_TO_FLOAT);
+    let fixed = buffers::storage_init(d, "fixed_words", words);
+    let scale = buffers::storage_init(d, "fixed_max_bits", &[max_bits]);
+    let out = buffers::storage(d, "fixed_floats", words.len() as u64 * 4);
+    let bind = kernel.bind(d, &[&fixed, &scale, &out]);
+    run_once(ctx, &kernel, &bind, (words.len() as u32).div_ceil(WG_SIZE));
+    buffers::read_buffer(ctx, &out, words.len())
+}
+
+fn run_once(ctx: &GpuContext, kernel: &Kernel, bind: &wgpu::BindGroup, workgroups: u32) {
+    let mut encoder = ctx.device.create_command_encoder(&Default::default());
+    {
+        let mut pass = encoder.begin_compute_pass(&Default::default());
+        pass.set_pipeline(&kernel.pipeline);
+        pass.set_bind_group(0, bind, &[]);
+        let (x, y) = grid(workgroups.max(1));
+        pass.dispatch_workgroups(x, y, 1);
+    }
+    ctx.queue.submit([encoder.finish()]);
 }

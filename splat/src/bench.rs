@@ -252,6 +252,8 @@ pub const TRAIN_STAGES: [&str; 6] = ["forward", "loss", "backward", "reg", "adam
 /// One training iteration's stages, timed (each submitted and waited for alone).
 #[derive(Clone, Debug, Serialize)]
 pub struct TrainStepResult {
+    /// How the backward summed the gradients: "fixed" (deterministic) or "float" (atomics).
+    pub sums: &'static str,
     pub width: u32,
     pub height: u32,
     pub gaussians: usize,
@@ -263,26 +265,33 @@ pub struct TrainStepResult {
 }
 
 /// Times one training iteration (forward, loss, backward, Adam) on a random scene.
-pub fn train_step(renderer: &mut Renderer, width: u32, height: u32, n: usize, frames: usize) -> anyhow::Result<TrainStepResult> {
+pub fn train_step(renderer: &mut Renderer, width: u32, height: u32, n: usize, frames: usize, deterministic: bool) -> anyhow::Result<TrainStepResult> {
     let cam = default_camera(width, height);
     let g = random_scene(&RandomSceneConfig::bench(n), &cam);
-    train_step_on(renderer, &g, &cam, frames)
+    train_step_on(renderer, &g, &cam, frames, deterministic)
 }
 
 /// Times one training iteration of `g` seen from `cam` (a fitted model: `splat bench-train
 /// --ply --camera`), the target image black.
-pub fn train_step_on(renderer: &mut Renderer, g: &crate::gaussians::Gaussians, cam: &crate::camera::Camera, frames: usize) -> anyhow::Result<TrainStepResult> {
+/// The backward sums in fixed point where `deterministic` ([`crate::backward`]).
+pub fn train_step_on(
+    renderer: &mut Renderer,
+    g: &crate::gaussians::Gaussians,
+    cam: &crate::camera::Camera,
+    frames: usize,
+    deterministic: bool,
+) -> anyhow::Result<TrainStepResult> {
     use crate::backward::{Backward, Gradients};
     use crate::fit::adam::{AdamConfig, GaussianAdam, ParamBuffers};
     use crate::fit::loss::{LossConfig, LossPlan};
     use crate::fit::mcmc::{McmcConfig, McmcKernels, NoiseBinding, RegGradBinding};
     let (width, height, n) = (cam.width, cam.height, g.len());
     let cam = *cam;
-    let ctx_features = crate::gpu::kernels::ShaderFeatures::of(&renderer.ctx);
+    let ctx_features = crate::gpu::kernels::ShaderFeatures { deterministic, ..crate::gpu::kernels::ShaderFeatures::of(&renderer.ctx) };
     let d = renderer.ctx.device.clone();
     let q = renderer.ctx.queue.clone();
     let scene = renderer.upload(g)?;
-    let grads = Gradients::new(&d, scene.num_gaussians, scene.sh_degree);
+    let grads = Gradients::new(&d, scene.num_gaussians, scene.sh_degree, ctx_features.deterministic);
     let backward = Backward::new(&d, ctx_features);
     let loss = LossPlan::new(&renderer.ctx, width, height, LossConfig::default())?;
     let mk = McmcKernels::new(&d);
@@ -340,7 +349,8 @@ pub fn train_step_on(renderer: &mut Renderer, g: &crate::gaussians::Gaussians, c
     }
     let stage_ms: Vec<(String, f64)> = TRAIN_STAGES.iter().zip(times).map(|(n, v)| (n.to_string(), median(v))).collect();
     let total_ms = stage_ms.iter().map(|s| s.1).sum();
-    Ok(TrainStepResult { width, height, gaussians: n, intersections, stage_ms, total_ms })
+    let sums = if deterministic { "fixed" } else { "float" };
+    Ok(TrainStepResult { sums, width, height, gaussians: n, intersections, stage_ms, total_ms })
 }
 
 fn renderer_wait(d: &wgpu::Device) {

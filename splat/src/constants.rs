@@ -35,6 +35,8 @@ pub const WG_SIZE: u32 = 256;
 /// direction, loading each input pixel of the run's 11-tap window once for all of them (on
 /// lavapipe every storage load is a loop over the SIMD lanes; session 17).
 pub const LOSS_RUN: u32 = 4;
+/// Values each thread of `grad_abs_max.wgsl` reads: one workgroup atomic per this many.
+pub const ABS_MAX_RUN: u32 = 16;
 /// Key bits per radix-sort pass, and the bucket count that follows.
 pub const RADIX_BITS: u32 = 4;
 pub const RADIX_BUCKETS: u32 = 1 << RADIX_BITS;

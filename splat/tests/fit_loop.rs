@@ -78,6 +78,7 @@ fn fitting_recovers_a_known_scene_and_runs_refine_and_checkpoints() {
         log_every: 10,
         checkpoint_every: 100,
         seed: 1,
+        deterministic: true,
     };
     let mut renderer = Renderer::new(GpuContext::new(None).expect("a wgpu adapter (lavapipe)"));
     let scene0 = renderer.upload(&init).unwrap();
@@ -121,11 +122,16 @@ fn a_cap_beyond_the_adapter_stops_the_fit_before_its_first_step() {
     let mut renderer = Renderer::new(GpuContext::new(None).expect("a wgpu adapter (lavapipe)"));
     let limit = renderer.ctx.device.limits().max_storage_buffer_binding_size;
     // The largest per-Gaussian bindings: SH band 3 (7 coefficients x rgb x f32) at degree 3,
-    // the projected-space gradients (10 x f32) at degree 0.
-    for (degree, bytes, name) in [(3u32, 7 * 3 * 4u64, "SH band-3"), (0, 10 * 4, "projected-space gradients")] {
+    // the projected-space gradients (10 x f32) at degree 0, and their fixed-point sums (10 x
+    // two u32 words) at degree 0 in the deterministic mode.
+    for (degree, deterministic, bytes, name) in [
+        (3u32, true, 7 * 3 * 4u64, "SH band-3"),
+        (0, false, 10 * 4, "projected-space gradients"),
+        (0, true, 10 * 8, "fixed-point gradient sums"),
+    ] {
         let fits = (limit / bytes) as usize;
-        check_capacity(&renderer.ctx, fits, degree).unwrap_or_else(|e| panic!("degree {degree}, {fits}: {e}"));
-        let err = check_capacity(&renderer.ctx, fits + 1, degree).unwrap_err().to_string();
+        check_capacity(&renderer.ctx, fits, degree, deterministic).unwrap_or_else(|e| panic!("degree {degree}, {fits}: {e}"));
+        let err = check_capacity(&renderer.ctx, fits + 1, degree, deterministic).unwrap_err().to_string();
         assert!(err.contains(name) && err.contains(&format!("at most {fits} fit")), "degree {degree}: {err}");
     }
     // fit() checks its cap before it steps.
@@ -142,6 +148,7 @@ fn a_cap_beyond_the_adapter_stops_the_fit_before_its_first_step() {
         log_every: 1,
         checkpoint_every: 0,
         seed: 0,
+        deterministic: true,
     };
     let mut events = 0;
     let err = fit(&mut renderer, g, &views, &cfg, None, |_| {
@@ -186,6 +193,7 @@ fn a_fit_resumed_from_its_checkpoint_takes_the_uninterrupted_fits_next_step() {
         log_every: 0,
         checkpoint_every: k,
         seed: 2,
+        deterministic: true,
     };
     let mut renderer = Renderer::new(GpuContext::new(None).expect("a wgpu adapter (lavapipe)"));
     let mut saved = Vec::new();
@@ -213,7 +221,45 @@ fn a_fit_resumed_from_its_checkpoint_takes_the_uninterrupted_fits_next_step() {
     let (same, lost) = (max_param_diff(&whole.gaussians, &resumed.gaussians), max_param_diff(&whole.gaussians, &no_moments.gaussians));
     let moved = max_param_diff(&saved.gaussians, &whole.gaussians);
     eprintln!("step 41 moved the model by {moved:e}; resumed vs whole {same:e}; without moments {lost:e}");
-    // Float atomics in the backward pass sum in any order: last-bit differences only.
-    assert!(same < 1e-5, "resumed vs uninterrupted: {same:e}");
-    assert!(lost > 100.0 * same.max(1e-7), "the oracle must tell lost moments apart: {lost:e} vs {same:e}");
+    // The deterministic backward: the resumed step is the uninterrupted one, to the bit.
+    assert!(same == 0.0, "resumed vs uninterrupted: {same:e}");
+    assert!(lost > 1e-7, "the oracle must tell lost moments apart: {lost:e}");
+}
+
+/// The same fit twice: with fixed-point sums every bit agrees, MCMC relocation and growth
+/// included (they sample from the opacities, so a last-bit difference would change which
+/// Gaussians move); float atomics are printed beside it (they may or may not differ here:
+/// that depends on how lavapipe's threads interleave).
+#[test]
+fn a_deterministic_fit_repeats_to_the_bit() {
+    let centre = camera_at(0.0);
+    let truth = visible_scene(300, 6, &centre);
+    let views: Vec<TrainView> = (0..6).map(|k| view(&truth, camera_at(-0.4 + k as f64 / 7.5), format!("train-{k}"))).collect();
+    let mut init = truth.clone();
+    init.sh_dc.iter_mut().for_each(|c| *c = [rgb_to_sh_dc(0.5); 3]);
+    init.opacity_logits.iter_mut().for_each(|o| *o -= 1.0);
+    let cams: Vec<Camera> = views.iter().map(|v| v.camera).collect();
+    // gsplat's schedule scaled by 60 / 30k: refine steps 30 and 40 (after 20, every 10,
+    // before 50), so relocation and growth run.
+    let iters = 60;
+    let cfg = |deterministic| FitConfig {
+        iters,
+        mcmc: McmcConfig { cap_max: 360, refine_start: 10_000, refine_every: 5_000, ..Default::default() },
+        loss: LossConfig::with_depth(),
+        adam: AdamConfig { scene_scale: scene_scale(&cams), total_steps: iters, ..Default::default() },
+        background: [0.0; 3],
+        log_every: 0,
+        checkpoint_every: 0,
+        seed: 3,
+        deterministic,
+    };
+    let mut renderer = Renderer::new(GpuContext::new(None).expect("a wgpu adapter (lavapipe)"));
+    let mut run = |deterministic| fit(&mut renderer, init.clone(), &views, &cfg(deterministic), None, |_| Ok(())).unwrap().gaussians;
+    let (a, b) = (run(true), run(true));
+    assert!(a.len() > init.len(), "growth ran: {} -> {}", init.len(), a.len());
+    assert_eq!(a.len(), b.len());
+    assert!(max_param_diff(&a, &b) == 0.0, "two deterministic fits differ by {:e}", max_param_diff(&a, &b));
+    let (c, d) = (run(false), run(false));
+    let float_diff = if c.len() == d.len() { format!("{:e}", max_param_diff(&c, &d)) } else { format!("{} vs {} Gaussians", c.len(), d.len()) };
+    eprintln!("float atomics: two fits differ by {float_diff}; fixed point vs float: {} vs {} Gaussians", a.len(), c.len());
 }

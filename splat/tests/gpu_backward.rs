@@ -38,7 +38,7 @@ fn loss(g: &Gaussians, cam: &Camera, bg: [f32; 3], wts: &[f32]) -> f64 {
 fn gpu_gradients(g: &Gaussians, cam: &Camera, bg: [f32; 3], wts: &[f32], features: ShaderFeatures) -> splat::backward::HostGradients {
     let mut r = renderer();
     let scene = r.upload(g).unwrap();
-    let grads = Gradients::new(&r.ctx.device, g.len() as u32, g.sh_degree);
+    let grads = Gradients::new(&r.ctx.device, g.len() as u32, g.sh_degree, features.deterministic);
     let backward = Backward::new(&r.ctx.device, features);
     let v_image = buffers::storage_init(&r.ctx.device, "v_image", wts);
     let mut encoder = r.ctx.device.create_command_encoder(&Default::default());
@@ -185,6 +185,93 @@ fn the_subgroup_walk_gives_the_same_gradients() {
         eprintln!("lane_sums = {lane_sums}");
         check_all_parameters(&g, &cam, [0.1, 0.2, 0.0], 10, ShaderFeatures { rasterizer: Rasterizer::Subgroup, lane_sums, ..ctx_features });
     }
+}
+
+/// The deterministic mode's fixed-point sums, on the adapter's own rasterizer (the one fits
+/// use), against finite differences like the float variants.
+#[test]
+fn the_fixed_point_sums_give_the_same_gradients() {
+    let features = ShaderFeatures { deterministic: true, ..ShaderFeatures::of(&renderer().ctx) };
+    let cam = default_camera(40, 34);
+    let g = small_scene(100, 2, 11, &cam);
+    check_all_parameters(&g, &cam, [0.1, 0.0, 0.2], 12, features);
+}
+
+/// Every rasterizer variant, fixed point against its float-atomic twin (itself checked against
+/// finite differences above), on a scene where many pixels and tiles add into each Gaussian:
+/// within 1e-4 of each group's largest gradient, and the fixed-point runs repeat to the bit.
+#[test]
+fn every_variant_sums_in_fixed_point_to_its_float_gradients_and_repeats_to_the_bit() {
+    let ctx = ShaderFeatures::of(&renderer().ctx);
+    let info = renderer().ctx.info.clone();
+    let mut variants = vec![ShaderFeatures { float_atomics: false, subgroups: false, rasterizer: Rasterizer::Workgroup, ..ctx }];
+    if ctx.subgroups {
+        variants.push(ShaderFeatures { subgroups: true, rasterizer: Rasterizer::Workgroup, ..ctx });
+        if info.subgroup_min_size >= splat::gpu::SUBGROUP_WALK_BATCH {
+            variants.push(ShaderFeatures { rasterizer: Rasterizer::Subgroup, ..ctx });
+        }
+    }
+    let cam = default_camera(96, 80);
+    let mut g = small_scene(600, 1, 13, &cam);
+    // Larger footprints: each Gaussian spans several tiles, so tile order matters to a float sum.
+    g.log_scales.iter_mut().flatten().for_each(|s| *s += 0.8);
+    let wts = weights(cam.width, cam.height, 14);
+    for features in variants {
+        let float = gpu_gradients(&g, &cam, [0.0; 3], &wts, features);
+        let again = flat_grads(&gpu_gradients(&g, &cam, [0.0; 3], &wts, features).params);
+        let moved = flat_grads(&float.params).iter().zip(&again).map(|((_, a), (_, b))| a.iter().zip(b).filter(|(x, y)| x.to_bits() != y.to_bits()).count()).sum::<usize>();
+        eprintln!("{features:?}: a second float-atomic run differs in {moved} values");
+        let fixed: Vec<_> = (0..3).map(|_| gpu_gradients(&g, &cam, [0.0; 3], &wts, ShaderFeatures { deterministic: true, ..features })).collect();
+        for (name, f) in flat_grads(&float.params) {
+            let scale = f.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            let runs: Vec<Vec<f32>> = fixed.iter().map(|h| flat_grads(&h.params).into_iter().find(|(n, _)| *n == name).unwrap().1).collect();
+            let worst = runs[0].iter().zip(&f).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+            assert!(worst <= 1e-4 * scale, "{name} ({features:?}): fixed vs float differ by {worst:e} of {scale:e}");
+            for run in &runs[1..] {
+                assert!(run.iter().zip(&runs[0]).all(|(a, b)| a.to_bits() == b.to_bits()), "{name} ({features:?}): fixed-point runs differ");
+            }
+        }
+        for run in &fixed[1..] {
+            assert_eq!(run.w2c, fixed[0].w2c, "pose gradient ({features:?})");
+        }
+    }
+}
+
+/// `grad_abs_max.wgsl` and `fixed_to_float.wgsl` against their twins in splat::fixed_point:
+/// the maximum exactly (NaN included), the conversion within one f32 rounding of the exact
+/// quotient (the shader rounds twice), signs and both words exercised.
+#[test]
+fn the_fixed_point_kernels_match_their_cpu_twins() {
+    use splat::fixed_point as fx;
+    let r = renderer();
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(15);
+    // More than one workgroup's run, the largest value near the end.
+    let mut values: Vec<f32> = (0..10_000).map(|_| rng.random_range(-1e-3f32..1e-3)).collect();
+    values[9_321] = -0.25;
+    assert_eq!(splat::backward::abs_max_bits(&r.ctx, &values), fx::abs_max_bits(&values));
+    assert_eq!(fx::abs_max_bits(&values), 0.25f32.to_bits());
+    values[17] = f32::NAN;
+    assert!(f32::from_bits(splat::backward::abs_max_bits(&r.ctx, &values)).is_nan());
+
+    let max_bits = 0.25f32.to_bits();
+    let shift = fx::fixed_shift(max_bits);
+    let mut xs: Vec<i64> = vec![0, 1, -1, 1 << 31, -(1 << 31), (1 << 32) - 1, 1 << 32, -(1 << 32) - 1, i64::MAX / 2, -(i64::MAX / 2)];
+    xs.extend((0..1000).map(|_| {
+        let bits = rng.random_range(0..62);
+        let m = rng.random_range(0..1i64 << bits);
+        if rng.random_bool(0.5) { -m } else { m }
+    }));
+    let words: Vec<[u32; 2]> = xs.iter().map(|&x| fx::words(x)).collect();
+    let got = splat::backward::fixed_to_float(&r.ctx, &words, max_bits);
+    for (&x, &v) in xs.iter().zip(&got) {
+        let want = fx::fixed_to_f32(x, shift);
+        let ulp = want.abs().max(f32::MIN_POSITIVE) * f32::EPSILON;
+        assert!((v - want).abs() <= ulp, "{x}: gpu {v:e}, twin {want:e}");
+        assert_eq!(v < 0.0, x < 0, "{x}: sign");
+    }
+    // A non-finite loss gradient makes every value NaN.
+    let nan = splat::backward::fixed_to_float(&r.ctx, &words[..4], f32::INFINITY.to_bits());
+    assert!(nan.iter().all(|v| v.is_nan()));
 }
 
 /// The pose gradient, checked along the 6 directions of a left-multiplied twist on the

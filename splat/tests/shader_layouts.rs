@@ -94,6 +94,9 @@ fn kernel_local_constants_match_rust() {
         // The scatter's per-thread digit counts are 16-bit halves: a block must stay below 2^16.
         assert!(f.sort_block() < 1 << 16);
     }
+    assert_eq!(get(&splat::backward::GRAD_ABS_MAX, "ABS_MAX_RUN") as u32, c::ABS_MAX_RUN);
+    assert_eq!(get(&splat::backward::FIXED_TO_FLOAT, "FIXED_FRACTION_BITS") as i32, splat::fixed_point::FIXED_FRACTION_BITS);
+    assert_eq!(get(&splat::backward::FIXED_TO_FLOAT, "FIXED_SHIFT_LIMIT") as i32, splat::fixed_point::FIXED_SHIFT_LIMIT);
     for spec in [&splat::gpu::kernels::RASTERIZE_SUBGROUP, &splat::backward::RASTERIZE_BWD_SUBGROUP] {
         assert_eq!(get(spec, "SG_BATCH") as u32, splat::gpu::SUBGROUP_WALK_BATCH, "{}", spec.file);
     }

@@ -1,5 +1,5 @@
 //! The `synth` binary: `make-scene` then `info` (text and JSON), a `fit` whose cap no adapter
-//! can bind, a fit's resume and `--restart`, the missing-dataset error, `coverage`, `compare --axes` and `retrieve`.
+//! can bind, a fit's resume and `--restart` (the same model on another thread count), the missing-dataset error, `coverage`, `compare --axes` and `retrieve`.
 
 mod common;
 
@@ -73,17 +73,21 @@ fn make_scene_then_info() {
     let fit_args = ["fit", "--scene", out_s, "--out", fit_out.to_str().unwrap(), "--iters", "4", "--checkpoint-every", "3", "--cap-max", "200"];
     let first = synth(&fit_args);
     assert!(first.status.success(), "{}", String::from_utf8_lossy(&first.stderr));
+    let first_ply = std::fs::read(fit_out.join("scene.ply")).unwrap();
     let rerun = synth(&fit_args);
     let log = String::from_utf8_lossy(&rerun.stderr);
     assert!(rerun.status.success() && log.contains("at step 4"), "{log}");
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(fit_out.join("report.json")).unwrap()).unwrap();
     assert_eq!(report["steps_run_now"], 0, "a finished fit has nothing to rerun");
     let restart: Vec<&str> = fit_args.iter().copied().chain(["--restart"]).collect();
-    let again = synth(&restart);
+    // On one lavapipe thread instead of the machine's: other interleavings of the backward's
+    // atomic adds, which its fixed-point sums do not see.
+    let again = Command::new(env!("CARGO_BIN_EXE_synth")).args(&restart).env("LP_NUM_THREADS", "1").output().expect("running synth");
     let log = String::from_utf8_lossy(&again.stderr);
     assert!(again.status.success() && log.contains("--restart: starting afresh") && !log.contains("resuming"), "{log}");
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(fit_out.join("report.json")).unwrap()).unwrap();
     assert_eq!(report["steps_run_now"], 4, "a restarted fit runs every step");
+    assert!(std::fs::read(fit_out.join("scene.ply")).unwrap() == first_ply, "the same fit wrote another model");
 }
 
 #[test]

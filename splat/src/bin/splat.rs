@@ -35,7 +35,8 @@ enum Command {
     /// Time the forward renderer per stage on random scenes; prints a table, writes JSON.
     Bench(BenchArgs),
     /// Time one training iteration (forward, loss, backward, Adam) per stage: on random scenes
-    /// (--counts, --size), or on a model of your own seen from a camera (--ply with --camera).
+    /// (--counts, --size), or on a model of your own seen from a camera (--ply with --camera);
+    /// each with the backward's fixed-point sums and with float atomics.
     BenchTrain {
         #[arg(long, value_delimiter = ',', default_values_t = [50_000usize, 200_000])]
         counts: Vec<usize>,
@@ -114,21 +115,26 @@ fn run(cli: Cli) -> Result<()> {
             let mut results = Vec::new();
             let stages = splat::bench::TRAIN_STAGES;
             println!("adapter: {}\n", renderer.ctx.describe());
-            println!("| size | Gaussians | isects | {} | total ms |\n|---|---|---|{}---|", stages.join(" | "), "---|".repeat(stages.len()));
+            println!("| sums | size | Gaussians | isects | {} | total ms |\n|---|---|---|---|{}---|", stages.join(" | "), "---|".repeat(stages.len()));
             let mut row = |r: splat::bench::TrainStepResult| {
                 let ms: Vec<String> = r.stage_ms.iter().map(|(_, v)| format!("{v:.1}")).collect();
-                println!("| {}x{} | {} | {} | {} | {:.1} |", r.width, r.height, r.gaussians, r.intersections, ms.join(" | "), r.total_ms);
+                println!("| {} | {}x{} | {} | {} | {} | {:.1} |", r.sums, r.width, r.height, r.gaussians, r.intersections, ms.join(" | "), r.total_ms);
                 results.push(r);
             };
+            // Both ways of summing the backward's gradients, fixed point (the fit's default) first.
             if let (Some(ply), Some(camera)) = (ply, camera) {
                 let g = splat::ply::read_ply(&ply)?;
                 let cameras = read_cameras(&camera)?;
                 let cam = cameras.first().ok_or_else(|| anyhow::anyhow!("{}: no camera in the file", camera.display()))?.camera();
-                row(splat::bench::train_step_on(&mut renderer, &g, &cam, frames.max(1))?);
+                for deterministic in [true, false] {
+                    row(splat::bench::train_step_on(&mut renderer, &g, &cam, frames.max(1), deterministic)?);
+                }
             } else {
                 let (w, h) = parse_size(&size)?;
                 for n in counts {
-                    row(splat::bench::train_step(&mut renderer, w, h, n, frames.max(1))?);
+                    for deterministic in [true, false] {
+                        row(splat::bench::train_step(&mut renderer, w, h, n, frames.max(1), deterministic)?);
+                    }
                 }
             }
             let text = serde_json::to_string_pretty(&results)?;

@@ -57,6 +57,10 @@ pub struct FitConfig {
     pub checkpoint_every: u32,
     /// Seed of the image order.
     pub seed: u64,
+    /// Sum the backward's gradients in fixed point, so that a fit with the same inputs and
+    /// seeds gives the same bits on every run of one machine ([`crate::backward`]); float
+    /// atomics otherwise.
+    pub deterministic: bool,
 }
 
 /// What the loop reports while it runs.
@@ -108,10 +112,10 @@ struct Model {
 }
 
 impl Model {
-    fn new(renderer: &Renderer, mcmc_kernels: &McmcKernels, g: &Gaussians, cfg: &McmcConfig) -> Result<Self> {
+    fn new(renderer: &Renderer, mcmc_kernels: &McmcKernels, g: &Gaussians, cfg: &McmcConfig, deterministic: bool) -> Result<Self> {
         let d = &renderer.ctx.device;
         let scene = renderer.upload(g)?;
-        let grads = Gradients::new(d, scene.num_gaussians, scene.sh_degree);
+        let grads = Gradients::new(d, scene.num_gaussians, scene.sh_degree, deterministic);
         let noise = NoiseBinding::new(d, mcmc_kernels, &scene);
         let reg = RegGradBinding::new(d, mcmc_kernels, &scene, &grads.opacity_logits, &grads.log_scales, cfg.opacity_reg, cfg.scale_reg);
         Ok(Model { scene, grads, noise, reg })
@@ -154,10 +158,13 @@ fn step_psnr(renderer: &Renderer, target_hw3: &[f32]) -> f64 {
 
 /// Bytes per Gaussian of the largest per-Gaussian buffers a fit binds whole, by name: a
 /// render's (the parameters' gradients and Adam moments are the parameters' sizes) and the
-/// projected-space gradients.
-fn per_gaussian_bindings(sh_degree: u32) -> Vec<(String, u64)> {
+/// projected-space gradients (and their fixed-point sums in the deterministic mode).
+fn per_gaussian_bindings(sh_degree: u32, deterministic: bool) -> Vec<(String, u64)> {
     let mut out = crate::render::per_gaussian_bindings(sh_degree);
     out.push(("the projected-space gradients".to_string(), V_PROJECTED_STRIDE as u64 * 4));
+    if deterministic {
+        out.push(("the fixed-point gradient sums".to_string(), V_PROJECTED_STRIDE as u64 * 8));
+    }
     out
 }
 
@@ -165,8 +172,8 @@ fn per_gaussian_bindings(sh_degree: u32) -> Vec<(String, u64)> {
 /// that a fit whose MCMC cap is beyond the adapter stops before its first step, not when the
 /// growth reaches the limit hours later.
 /// The error names the largest binding, which sets how many Gaussians fit.
-pub fn check_capacity(ctx: &GpuContext, max_gaussians: usize, sh_degree: u32) -> Result<(), GpuError> {
-    let mut bindings = per_gaussian_bindings(sh_degree);
+pub fn check_capacity(ctx: &GpuContext, max_gaussians: usize, sh_degree: u32, deterministic: bool) -> Result<(), GpuError> {
+    let mut bindings = per_gaussian_bindings(sh_degree, deterministic);
     bindings.sort_by_key(|(_, bytes)| std::cmp::Reverse(*bytes));
     let fits = ctx.device.limits().max_storage_buffer_binding_size / bindings[0].1;
     for (what, bytes) in bindings {
@@ -187,7 +194,7 @@ pub fn fit(
 ) -> Result<FitOutcome> {
     let (w, h) = check_views(views)?;
     let start = resume.as_ref().map_or(&init, |c| &c.gaussians);
-    check_capacity(&renderer.ctx, cfg.mcmc.cap_max.max(start.len()), start.sh_degree)?;
+    check_capacity(&renderer.ctx, cfg.mcmc.cap_max.max(start.len()), start.sh_degree, cfg.deterministic)?;
     let started = Instant::now();
     let (gaussians, first_step, mut curve, moments) = match resume {
         Some(c) => (c.gaussians, c.step, c.curve, Some(c.moments)),
@@ -257,11 +264,11 @@ impl<'c> FitRun<'c> {
         cfg: &'c FitConfig,
         moments: Option<Vec<(Vec<f32>, Vec<f32>)>>,
     ) -> Result<Self> {
-        let features = ShaderFeatures::of(&renderer.ctx);
+        let features = ShaderFeatures { deterministic: cfg.deterministic, ..ShaderFeatures::of(&renderer.ctx) };
         let d = &renderer.ctx.device;
         let mcmc_kernels = McmcKernels::new(d);
         let loss_cfg = if has_depth { cfg.loss } else { LossConfig { lambda_depth: 0.0, ..cfg.loss } };
-        let model = Model::new(renderer, &mcmc_kernels, gaussians, &cfg.mcmc)?;
+        let model = Model::new(renderer, &mcmc_kernels, gaussians, &cfg.mcmc, cfg.deterministic)?;
         let adam = GaussianAdam::new(&renderer.ctx, model.scene.num_gaussians, model.scene.sh_degree, cfg.adam)?;
         for (group, (m1, m2)) in ParamGroup::ALL.iter().zip(moments.iter().flatten()) {
             adam.write_moments(&renderer.ctx, *group, m1, m2);
@@ -336,7 +343,7 @@ impl<'c> FitRun<'c> {
         // Free the old buffers first: near the cap, old and new together would need twice
         // the parameters and gradients of the 2 GiB heap of some adapters.
         self.model = None;
-        let model = self.model.insert(Model::new(renderer, &self.mcmc_kernels, &gaussians, &self.cfg.mcmc)?);
+        let model = self.model.insert(Model::new(renderer, &self.mcmc_kernels, &gaussians, &self.cfg.mcmc, self.cfg.deterministic)?);
         let mut encoder = renderer.ctx.device.create_command_encoder(&Default::default());
         self.adam.resize(&renderer.ctx, &mut encoder, model.scene.num_gaussians)?;
         renderer.ctx.queue.submit([encoder.finish()]);

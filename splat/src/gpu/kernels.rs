@@ -48,6 +48,7 @@ pub const INCLUDES: &[(&str, &str)] = &[
     ("rasterize_bindings.wgsl", shader!("rasterize_bindings.wgsl")),
     ("rasterize_bwd_bindings.wgsl", shader!("rasterize_bwd_bindings.wgsl")),
     ("loss_window.wgsl", shader!("loss_window.wgsl")),
+    ("fixed_point.wgsl", shader!("fixed_point.wgsl")),
 ];
 
 use Binding::{Storage as R, StorageRw as W, Uniform as U};
@@ -201,6 +202,9 @@ pub struct ShaderFeatures {
     /// ([`crate::constants::SORT_KEYS_PER_THREAD_CPU`] keys, [`crate::constants::SCAN_RUN_CPU`]
     /// elements; `#if LONG_RUNS`; CPU adapters).
     pub long_runs: bool,
+    /// The rasterizer's backward sums gradients in fixed point, the same bits on every run
+    /// (`#if DETERMINISTIC`; a run's choice, not the adapter's: [`crate::backward`]).
+    pub deterministic: bool,
     /// Which rasterizer kernels to build (a choice of file, not an `#if` flag).
     pub rasterizer: crate::gpu::Rasterizer,
 }
@@ -208,33 +212,36 @@ pub struct ShaderFeatures {
 impl ShaderFeatures {
     /// Every combination of the `#if` flags, for validating all variants of every kernel (the
     /// rasterizer is a choice of file: each file has its own spec in the registry).
-    pub const ALL: [ShaderFeatures; 16] = {
+    pub const ALL: [ShaderFeatures; 32] = {
         let none = ShaderFeatures {
             float_atomics: false,
             subgroups: false,
             lane_sums: false,
             long_runs: false,
+            deterministic: false,
             rasterizer: crate::gpu::Rasterizer::Workgroup,
         };
-        let mut all = [none; 16];
+        let mut all = [none; 32];
         let mut i = 0;
         while i < all.len() {
             all[i].float_atomics = i & 1 != 0;
             all[i].subgroups = i & 2 != 0;
             all[i].lane_sums = i & 4 != 0;
             all[i].long_runs = i & 8 != 0;
+            all[i].deterministic = i & 16 != 0;
             i += 1;
         }
         all
     };
 
-    /// What `ctx`'s device was opened with.
+    /// What `ctx`'s device was opened with (float-atomic sums in the backward).
     pub fn of(ctx: &crate::gpu::GpuContext) -> Self {
         ShaderFeatures {
             float_atomics: ctx.float_atomics,
             subgroups: ctx.subgroups,
             lane_sums: crate::gpu::lane_sums_fit(&ctx.info, ctx.subgroups),
             long_runs: ctx.info.device_type == wgpu::DeviceType::Cpu,
+            deterministic: false,
             rasterizer: ctx.rasterizer,
         }
     }
@@ -260,6 +267,7 @@ impl ShaderFeatures {
             "SUBGROUPS" => Some(self.subgroups),
             "LANE_SUMS" => Some(self.lane_sums),
             "LONG_RUNS" => Some(self.long_runs),
+            "DETERMINISTIC" => Some(self.deterministic),
             _ => None,
         }
     }
@@ -272,23 +280,28 @@ pub fn compose(spec: &KernelSpec) -> String {
 
 /// The full WGSL source of a kernel file: common declarations, then the file, with its
 /// `#include NAME` lines replaced by [`INCLUDES`] (not nested) and then its `#if FLAG` /
-/// `#else` / `#endif` lines (not nested; an included snippet may hold them too) resolved for
+/// `#else` / `#endif` lines (nestable; an included snippet may hold them too) resolved for
 /// `features`.
 pub fn compose_with(spec: &KernelSpec, features: ShaderFeatures) -> String {
     let mut out = String::with_capacity(COMMON.len() + spec.source.len() + 1);
     out.push_str(COMMON);
     out.push('\n');
-    let mut keep = true;
+    // Whether each open `#if` block's current branch is kept, outermost first.
+    let mut open: Vec<bool> = Vec::new();
     for line in expand_includes(spec) {
         let t = line.trim();
+        let keep = open.iter().all(|k| *k);
         if let Some(flag) = t.strip_prefix("#if ") {
-            keep = features
-                .flag(flag.trim())
-                .unwrap_or_else(|| panic!("{}: unknown shader flag `{flag}`", spec.file));
+            open.push(
+                features
+                    .flag(flag.trim())
+                    .unwrap_or_else(|| panic!("{}: unknown shader flag `{flag}`", spec.file)),
+            );
         } else if t == "#else" {
-            keep = !keep;
+            let top = open.last_mut().unwrap_or_else(|| panic!("{}: `#else` outside `#if`", spec.file));
+            *top = !*top;
         } else if t == "#endif" {
-            keep = true;
+            open.pop().unwrap_or_else(|| panic!("{}: `#endif` outside `#if`", spec.file));
         } else if keep {
             out.push_str(line);
             out.push('\n');
@@ -297,6 +310,7 @@ pub fn compose_with(spec: &KernelSpec, features: ShaderFeatures) -> String {
             out.push('\n'); // keep line numbers of naga errors meaningful
         }
     }
+    assert!(open.is_empty(), "{}: `#if` without `#endif`", spec.file);
     out
 }
 

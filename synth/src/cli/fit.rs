@@ -66,6 +66,11 @@ pub struct Args {
     /// resumes otherwise); it is replaced at the first checkpoint.
     #[arg(long)]
     pub restart: bool,
+    /// Sum the backward's per-pixel gradients with float atomics (gsplat's way) instead of
+    /// fixed point: faster, but two runs of the same fit then differ from the first steps,
+    /// and MCMC's sampling carries the difference on (splat::backward).
+    #[arg(long)]
+    pub float_atomics: bool,
     /// Adapter (index or name substring).
     #[arg(long)]
     pub adapter: Option<String>,
@@ -85,6 +90,9 @@ struct RunKey {
     /// stride is another run too).
     init_sha256: Option<String>,
     train_views: usize,
+    /// `--float-atomics` (absent in checkpoints of earlier builds, which had only those).
+    #[serde(default)]
+    float_atomics: bool,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -184,7 +192,7 @@ pub fn run(args: &Args) -> Result<()> {
     let key = run_key(args, &ds)?;
     // A cap beyond the adapter fails here, before the output folder exists.
     let mut renderer = Renderer::new(GpuContext::new(args.adapter.as_deref())?);
-    check_capacity(&renderer.ctx, args.cap_max.max(init.len()), init.sh_degree)?;
+    check_capacity(&renderer.ctx, args.cap_max.max(init.len()), init.sh_degree, !args.float_atomics)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let resume = if args.restart { restart(&args.out) } else { load_checkpoint(&args.out, &key)? };
     if let Some(c) = &resume {
@@ -216,6 +224,7 @@ fn run_key(args: &Args, ds: &crate::dataset::Dataset) -> Result<RunKey> {
         depth_lambda: args.depth_lambda,
         init_sha256,
         train_views: ds.frames(Split::Train).len(),
+        float_atomics: args.float_atomics,
     })
 }
 
@@ -242,6 +251,7 @@ fn fit_config(args: &Args, train: &[TrainView], with_depth: bool) -> FitConfig {
         log_every: LOG_EVERY,
         checkpoint_every: args.checkpoint_every,
         seed: args.seed,
+        deterministic: !args.float_atomics,
     }
 }
 
@@ -321,7 +331,7 @@ mod tests {
     use splat::random_scene::{default_camera, random_scene, RandomSceneConfig};
 
     fn key(depth_lambda: f32) -> RunKey {
-        RunKey { scene: "room".into(), iters: 40, cap_max: 64, seed: 7, sh_degree: 1, depth_lambda, init_sha256: None, train_views: 10 }
+        RunKey { scene: "room".into(), iters: 40, cap_max: 64, seed: 7, sh_degree: 1, depth_lambda, init_sha256: None, train_views: 10, float_atomics: false }
     }
 
     /// A checkpoint is resumed by the run that wrote it, and only by it: a changed loss weight
