@@ -70,6 +70,13 @@ pub fn write_png(path: &Path, img: &image::RgbImage) -> Result<()> {
     })
 }
 
+/// How every EXR here is encoded: the exr crate's `FAST_LOSSLESS` (RLE, 64x64 tiles) with its
+/// blocks in increasing order. Its parallel compressor writes blocks of an unordered file as
+/// they finish, so the same image gave other bytes on each write (session 39: 144 of a shard's
+/// 256 depth maps, with equal pixels), and a shard's sha256 could not show it was made again.
+pub const EXR_ENCODING: exr::prelude::Encoding =
+    exr::prelude::Encoding { line_order: exr::prelude::LineOrder::Increasing, ..exr::prelude::Encoding::FAST_LOSSLESS };
+
 /// Writes a one-channel f32 EXR (channel `Y`) atomically.
 pub fn write_exr_gray(path: &Path, width: u32, height: u32, values: &[f32]) -> Result<()> {
     assert_eq!(values.len(), width as usize * height as usize);
@@ -78,7 +85,7 @@ pub fn write_exr_gray(path: &Path, width: u32, height: u32, values: &[f32]) -> R
         let channel = exr::prelude::SpecificChannels::build()
             .with_channel("Y")
             .with_pixel_fn(|p: exr::math::Vec2<usize>| (values[p.y() * w + p.x()],));
-        let image = exr::prelude::Image::from_channels((width as usize, height as usize), channel);
+        let image = exr::prelude::Image::from_encoded_channels((width as usize, height as usize), EXR_ENCODING, channel);
         use exr::prelude::WritableImage;
         image.write().to_file(tmp)?;
         Ok(())

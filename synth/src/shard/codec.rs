@@ -42,7 +42,7 @@ fn encode_exr_gray(width: u32, height: u32, values: &[f32]) -> anyhow::Result<Ve
     let w = width as usize;
     let channels = SpecificChannels::build().with_channel("Y").with_pixel_fn(|p: Vec2<usize>| (values[p.y() * w + p.x()],));
     let mut out = Vec::new();
-    Image::from_channels((w, height as usize), channels).write().to_buffered(Cursor::new(&mut out))?;
+    Image::from_encoded_channels((w, height as usize), splat::output::EXR_ENCODING, channels).write().to_buffered(Cursor::new(&mut out))?;
     Ok(out)
 }
 
@@ -54,7 +54,7 @@ fn encode_exr_rgb(grid: u32, values: &[[f32; 3]]) -> anyhow::Result<Vec<u8>> {
         (v[0], v[1], v[2])
     });
     let mut out = Vec::new();
-    Image::from_channels((n, n), channels).write().to_buffered(Cursor::new(&mut out))?;
+    Image::from_encoded_channels((n, n), splat::output::EXR_ENCODING, channels).write().to_buffered(Cursor::new(&mut out))?;
     Ok(out)
 }
 
@@ -135,4 +135,22 @@ fn decode_exr(bytes: &[u8], channels: &[&str], size: (usize, usize)) -> Result<V
         return Err("a channel has the wrong number of samples".into());
     }
     Ok((0..pixels).flat_map(|i| planes.iter().map(move |p| p[i])).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The same depth map, encoded again, is the same bytes (16 tiles compressed in parallel),
+    /// and decodes to its values.
+    #[test]
+    fn an_exr_encodes_to_the_same_bytes_every_time() {
+        let (w, h) = (256u32, 256u32);
+        let values: Vec<f32> = (0..w * h).map(|i| ((i * 7919) % 1013) as f32 * 0.01).collect();
+        let first = encode_exr_gray(w, h, &values).unwrap();
+        for _ in 0..8 {
+            assert!(encode_exr_gray(w, h, &values).unwrap() == first, "another encoding of the same image");
+        }
+        assert_eq!(decode_exr(&first, &["Y"], (w as usize, h as usize)).unwrap(), values);
+    }
 }
