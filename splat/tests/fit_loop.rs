@@ -174,16 +174,22 @@ fn max_param_diff(a: &splat::gaussians::Gaussians, b: &splat::gaussians::Gaussia
     flat(a).iter().zip(flat(b)).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
 }
 
+/// Six training views along a line of a known scene of `n` Gaussians, and a start from its
+/// geometry in flat grey; with the views' cameras.
+fn six_views_and_a_grey_start(n: usize, seed: u64) -> (Vec<TrainView>, splat::gaussians::Gaussians, Vec<Camera>) {
+    let truth = visible_scene(n, seed, &camera_at(0.0));
+    let views: Vec<TrainView> = (0..6).map(|k| view(&truth, camera_at(-0.4 + k as f64 / 7.5), format!("train-{k}"))).collect();
+    let mut init = truth;
+    init.sh_dc.iter_mut().for_each(|c| *c = [rgb_to_sh_dc(0.5); 3]);
+    let cams = views.iter().map(|v| v.camera).collect();
+    (views, init, cams)
+}
+
 #[test]
 fn a_fit_resumed_from_its_checkpoint_takes_the_uninterrupted_fits_next_step() {
-    let centre = camera_at(0.0);
-    let truth = visible_scene(200, 4, &centre);
-    let views: Vec<TrainView> = (0..6).map(|k| view(&truth, camera_at(-0.4 + k as f64 / 7.5), format!("train-{k}"))).collect();
-    let mut init = truth.clone();
-    init.sh_dc.iter_mut().for_each(|c| *c = [rgb_to_sh_dc(0.5); 3]);
+    let (views, init, cams) = six_views_and_a_grey_start(200, 4);
     // Checkpoint after 40 steps, then one more: the resumed fit runs that one step.
     let k = 40;
-    let cams: Vec<Camera> = views.iter().map(|v| v.camera).collect();
     let fit_cfg = FitConfig {
         iters: k + 1,
         mcmc: McmcConfig::default(),
@@ -232,13 +238,8 @@ fn a_fit_resumed_from_its_checkpoint_takes_the_uninterrupted_fits_next_step() {
 /// that depends on how lavapipe's threads interleave).
 #[test]
 fn a_deterministic_fit_repeats_to_the_bit() {
-    let centre = camera_at(0.0);
-    let truth = visible_scene(300, 6, &centre);
-    let views: Vec<TrainView> = (0..6).map(|k| view(&truth, camera_at(-0.4 + k as f64 / 7.5), format!("train-{k}"))).collect();
-    let mut init = truth.clone();
-    init.sh_dc.iter_mut().for_each(|c| *c = [rgb_to_sh_dc(0.5); 3]);
+    let (views, mut init, cams) = six_views_and_a_grey_start(300, 6);
     init.opacity_logits.iter_mut().for_each(|o| *o -= 1.0);
-    let cams: Vec<Camera> = views.iter().map(|v| v.camera).collect();
     // gsplat's schedule scaled by 60 / 30k: refine steps 30 and 40 (after 20, every 10,
     // before 50), so relocation and growth run.
     let iters = 60;
