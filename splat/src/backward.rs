@@ -177,8 +177,9 @@ impl Backward {
     }
 
     /// Records the backward pass of `renderer`'s last encoded frame: `v_image` holds d loss /
-    /// d the planar outputs (rgb `[h][w][3]`, alpha `[h][w]`, depth `[h][w]`); gradients are
-    /// written (not accumulated) into `grads`.
+    /// d the planar outputs (rgb `[h][w][3]`, alpha `[h][w]`, depth `[h][w]`), and nothing
+    /// else (in the deterministic mode its largest value, over the whole buffer, sets the
+    /// fixed-point scale); gradients are written (not accumulated) into `grads`.
     pub fn encode(
         &self,
         renderer: &Renderer,
