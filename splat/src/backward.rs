@@ -265,10 +265,8 @@ impl Backward {
         }
         stages.push((&self.project_bwd, &project, per_gaussian));
         stages.push((&self.sh_bwd, &sh, per_gaussian));
-        for (kernel, bind, (x, y)) in stages {
-            pass.set_pipeline(&kernel.pipeline);
-            pass.set_bind_group(0, bind, &[]);
-            pass.dispatch_workgroups(x, y, 1);
+        for (kernel, bind, xy) in stages {
+            kernel.record(&mut pass, bind, xy);
         }
     }
 }
@@ -280,7 +278,7 @@ pub fn abs_max_bits(ctx: &GpuContext, values: &[f32]) -> u32 {
     let input = buffers::storage_init(d, "abs_max_values", values);
     let out = buffers::storage(d, "abs_max_bits", 4);
     let bind = kernel.bind(d, &[&input, &out]);
-    run_once(ctx, &kernel, &bind, (values.len() as u32).div_ceil(WG_SIZE * ABS_MAX_RUN));
+    kernel.run_once(ctx, &bind, (values.len() as u32).div_ceil(WG_SIZE * ABS_MAX_RUN));
     buffers::read_buffer::<u32>(ctx, &out, 1)[0]
 }
 
@@ -292,18 +290,6 @@ pub fn fixed_to_float(ctx: &GpuContext, words: &[[u32; 2]], max_bits: u32) -> Ve
     let scale = buffers::storage_init(d, "fixed_max_bits", &[max_bits]);
     let out = buffers::storage(d, "fixed_floats", words.len() as u64 * 4);
     let bind = kernel.bind(d, &[&fixed, &scale, &out]);
-    run_once(ctx, &kernel, &bind, (words.len() as u32).div_ceil(WG_SIZE));
+    kernel.run_once(ctx, &bind, (words.len() as u32).div_ceil(WG_SIZE));
     buffers::read_buffer(ctx, &out, words.len())
-}
-
-fn run_once(ctx: &GpuContext, kernel: &Kernel, bind: &wgpu::BindGroup, workgroups: u32) {
-    let mut encoder = ctx.device.create_command_encoder(&Default::default());
-    {
-        let mut pass = encoder.begin_compute_pass(&Default::default());
-        pass.set_pipeline(&kernel.pipeline);
-        pass.set_bind_group(0, bind, &[]);
-        let (x, y) = grid(workgroups.max(1));
-        pass.dispatch_workgroups(x, y, 1);
-    }
-    ctx.queue.submit([encoder.finish()]);
 }

@@ -86,13 +86,8 @@ pub fn fma_peak_gflops(ctx: &GpuContext) -> f64 {
 }
 
 /// Records one dispatch of `kernel` over a `(x, y)` grid of workgroups.
-fn dispatch<'a>(kernel: &'a Kernel, bind: &'a wgpu::BindGroup, (x, y): (u32, u32)) -> impl Fn(&mut wgpu::CommandEncoder) + 'a {
-    move |enc| {
-        let mut pass = enc.begin_compute_pass(&Default::default());
-        pass.set_pipeline(&kernel.pipeline);
-        pass.set_bind_group(0, bind, &[]);
-        pass.dispatch_workgroups(x, y, 1);
-    }
+fn dispatch<'a>(kernel: &'a Kernel, bind: &'a wgpu::BindGroup, xy: (u32, u32)) -> impl Fn(&mut wgpu::CommandEncoder) + 'a {
+    move |enc| kernel.record(&mut enc.begin_compute_pass(&Default::default()), bind, xy)
 }
 
 /// Seconds of the fastest of three submissions of what `record` encodes, after a warm-up one

@@ -668,7 +668,8 @@ fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<
         bar.set_message(format!("epoch {} loss {value:.4} p={p}", epoch + 1));
         bar.inc(1);
         if bar.is_hidden() && state.meta.step.is_multiple_of(LOG_EVERY_STEPS) {
-            eprintln!("step {}/{total_steps}: loss {value:.4} (p = {p}, lr {lr:.2e}, grl {lambda:.2})", state.meta.step);
+            let grl = if args.no_da { "no DA".to_string() } else { format!("grl {lambda:.2}") };
+            eprintln!("step {}/{total_steps}: loss {value:.4} (p = {p}, lr {lr:.2e}, {grl})", state.meta.step);
         }
     }
     Ok((loss_sum / count.max(1) as f32, last_terms))

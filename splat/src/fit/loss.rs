@@ -396,10 +396,8 @@ impl LossPlan {
             (&k.grad_blur_h, &b.grad_blur_h, rows),
             (&k.grad, &b.grad, columns),
         ];
-        for (kernel, bind, (x, y)) in steps {
-            pass.set_pipeline(&kernel.pipeline);
-            pass.set_bind_group(0, bind, &[]);
-            pass.dispatch_workgroups(x, y, 1);
+        for (kernel, bind, xy) in steps {
+            kernel.record(pass, bind, xy);
         }
     }
 

@@ -37,7 +37,7 @@ use rand_pcg::Pcg64;
 use crate::constants::WG_SIZE;
 use crate::gaussians::{sigmoid, Gaussians};
 use crate::gpu::kernels::{shader, Binding, Kernel, KernelSpec};
-use crate::gpu::{buffers, grid, GpuContext};
+use crate::gpu::{buffers, run_pass, GpuContext};
 use crate::render::GpuScene;
 
 /// Run length the schedule fields of [`McmcConfig`] are written for (gsplat simple_trainer
@@ -546,10 +546,7 @@ impl McmcKernels {
 }
 
 fn dispatch(pass: &mut wgpu::ComputePass<'_>, kernel: &Kernel, bind: &wgpu::BindGroup, n: u32) {
-    pass.set_pipeline(&kernel.pipeline);
-    pass.set_bind_group(0, bind, &[]);
-    let (x, y) = grid(n.div_ceil(WG_SIZE).max(1));
-    pass.dispatch_workgroups(x, y, 1);
+    kernel.record_blocks(pass, bind, n.div_ceil(WG_SIZE));
 }
 
 /// The noise kernel bound to one scene's parameter buffers.
@@ -629,12 +626,7 @@ impl RegGradBinding {
 /// Runs the noise kernel once on `scene` and submits (tests and tools).
 pub fn run_noise(ctx: &GpuContext, k: &McmcKernels, scene: &GpuScene, step: u32, seed: u32, scaler: f32) {
     let b = NoiseBinding::new(&ctx.device, k, scene);
-    let mut encoder = ctx.device.create_command_encoder(&Default::default());
-    {
-        let mut pass = encoder.begin_compute_pass(&Default::default());
-        b.encode(&ctx.queue, k, &mut pass, step, seed, scaler);
-    }
-    ctx.queue.submit([encoder.finish()]);
+    run_pass(ctx, |pass| b.encode(&ctx.queue, k, pass, step, seed, scaler));
 }
 
 /// Runs the regulariser-gradient kernel once and submits (tests and tools).
@@ -648,10 +640,5 @@ pub fn run_reg_grad(
     scale_reg: f32,
 ) {
     let b = RegGradBinding::new(&ctx.device, k, scene, grad_opacity_logits, grad_log_scales, opacity_reg, scale_reg);
-    let mut encoder = ctx.device.create_command_encoder(&Default::default());
-    {
-        let mut pass = encoder.begin_compute_pass(&Default::default());
-        b.encode(k, &mut pass);
-    }
-    ctx.queue.submit([encoder.finish()]);
+    run_pass(ctx, |pass| b.encode(k, pass));
 }

@@ -8,6 +8,7 @@
 use std::collections::HashMap;
 
 use super::uniforms::{CameraUniform, IsectParams, LengthParams, SortParams};
+use super::{grid, run_pass, GpuContext};
 
 /// How a kernel binds one resource (group 0, binding = position in the list).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -473,6 +474,25 @@ impl Kernel {
             cache: None,
         });
         Kernel { spec, layout, pipeline }
+    }
+
+    /// Records one launch over an `(x, y)` workgroup grid with `bind` at group 0.
+    pub fn record(&self, pass: &mut wgpu::ComputePass<'_>, bind: &wgpu::BindGroup, (x, y): (u32, u32)) {
+        pass.set_pipeline(&self.pipeline);
+        pass.set_bind_group(0, bind, &[]);
+        pass.dispatch_workgroups(x, y, 1);
+    }
+
+    /// Records one launch of `workgroups` blocks (at least one), folded into y past the
+    /// per-dimension limit ([`grid`]).
+    pub fn record_blocks(&self, pass: &mut wgpu::ComputePass<'_>, bind: &wgpu::BindGroup, workgroups: u32) {
+        self.record(pass, bind, grid(workgroups.max(1)));
+    }
+
+    /// [`Kernel::record_blocks`] in a pass of its own, submitted (standalone launches: tests
+    /// and tools).
+    pub fn run_once(&self, ctx: &GpuContext, bind: &wgpu::BindGroup, workgroups: u32) {
+        run_pass(ctx, |pass| self.record_blocks(pass, bind, workgroups));
     }
 
     /// A bind group over whole buffers, one per declared binding, in order.

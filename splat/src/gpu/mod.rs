@@ -240,6 +240,14 @@ fn pick_best(adapters: &[wgpu::Adapter]) -> &wgpu::Adapter {
     adapters.iter().min_by_key(|a| rank(a)).expect("adapters is not empty")
 }
 
+/// Records what `record` puts in one compute pass and submits it without waiting
+/// (standalone launches: tests and tools; the training step records its passes itself).
+pub fn run_pass(ctx: &GpuContext, record: impl FnOnce(&mut wgpu::ComputePass<'_>)) {
+    let mut encoder = ctx.device.create_command_encoder(&Default::default());
+    record(&mut encoder.begin_compute_pass(&Default::default()));
+    ctx.queue.submit([encoder.finish()]);
+}
+
 /// Workgroup grid for `workgroups` blocks: folded into y past the per-dimension limit.
 /// Kernels recover the block with `block_index` (shaders/common.wgsl).
 pub fn grid(workgroups: u32) -> (u32, u32) {

@@ -336,10 +336,8 @@ impl FrameState {
     /// Records one stage into a compute pass.
     fn encode(&self, k: &Kernels, stage: Stage, pass: &mut wgpu::ComputePass<'_>) {
         let per_gaussian = grid(self.n.div_ceil(WG_SIZE).max(1));
-        let run = |pass: &mut wgpu::ComputePass<'_>, kernel: &crate::gpu::kernels::Kernel, bg: &wgpu::BindGroup, (x, y): (u32, u32)| {
-            pass.set_pipeline(&kernel.pipeline);
-            pass.set_bind_group(0, bg, &[]);
-            pass.dispatch_workgroups(x, y, 1);
+        let run = |pass: &mut wgpu::ComputePass<'_>, kernel: &crate::gpu::kernels::Kernel, bg: &wgpu::BindGroup, xy: (u32, u32)| {
+            kernel.record(pass, bg, xy);
         };
         match stage {
             Stage::Project => run(pass, &k.project, &self.bind.project, per_gaussian),

@@ -4,7 +4,7 @@
 use crate::constants::WG_SIZE;
 use crate::gpu::kernels::Kernels;
 use crate::gpu::uniforms::LengthParams;
-use crate::gpu::{buffers, grid, GpuContext};
+use crate::gpu::{buffers, GpuContext};
 
 /// `target[indices[i]] += values[i]` on the GPU, standalone; returns `target` `[len]`,
 /// starting from zeros. Uses whichever float-atomic variant `kernels` was built with.
@@ -18,14 +18,6 @@ pub fn scatter_add(ctx: &GpuContext, kernels: &Kernels, indices: &[u32], values:
     let val = buffers::storage_init(d, "scatter_values", values);
     let target = buffers::storage(d, "scatter_target", len as u64 * 4);
     let bind = kernels.scatter_add.bind(d, &[&params, &idx, &val, &target]);
-    let mut encoder = d.create_command_encoder(&Default::default());
-    {
-        let mut pass = encoder.begin_compute_pass(&Default::default());
-        pass.set_pipeline(&kernels.scatter_add.pipeline);
-        pass.set_bind_group(0, &bind, &[]);
-        let (x, y) = grid(n.div_ceil(WG_SIZE).max(1));
-        pass.dispatch_workgroups(x, y, 1);
-    }
-    ctx.queue.submit([encoder.finish()]);
+    kernels.scatter_add.run_once(ctx, &bind, n.div_ceil(WG_SIZE));
     buffers::read_buffer(ctx, &target, len)
 }
