@@ -513,6 +513,8 @@ fn fresh_state(args: &FitArgs, net_config: &NetConfig, norm: SceneNorm, key: Str
     if let Some(out) = &args.init_from {
         net = init_features_from(net, net_config, out, device)?;
     }
+    // The source checkpoint's backbones keep the ids it was saved with: number them again.
+    let net = crate::model::param_ids::number_params(net);
     Ok(State::new(net, optimizer(args), net_config, norm, key).with_ema(args.ema_decay))
 }
 

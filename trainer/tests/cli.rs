@@ -103,13 +103,16 @@ fn fit_resumes_and_eval_writes_errors_that_agree_with_its_poses() {
     let r = trainer(&fit_args);
     assert!(r.status.success());
     assert!(String::from_utf8_lossy(&r.stderr).contains("resuming"), "{}", String::from_utf8_lossy(&r.stderr));
-    // `--restart` trains the run again from its first epoch, and leaves a whole checkpoint.
+    // `--restart` trains the run again from its first epoch, and leaves a whole checkpoint:
+    // the same weights, saved to the same bytes (parameter ids numbered by position).
+    let weights = std::fs::read(out.join("checkpoint/model.bpk")).unwrap();
     let restart: Vec<&str> = fit_args.iter().copied().chain(["--restart"]).collect();
     let r = trainer(&restart);
     let log = String::from_utf8_lossy(&r.stderr);
     assert!(r.status.success() && log.contains("--restart: starting afresh") && log.contains("epoch   1/2") && !log.contains("resuming"), "{log}");
     let again: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("checkpoint/checkpoint.json")).unwrap()).unwrap();
     assert_eq!((&again["epochs_done"], &again["step"]), (&meta["epochs_done"], &meta["step"]));
+    assert!(std::fs::read(out.join("checkpoint/model.bpk")).unwrap() == weights, "a restarted run saved other model.bpk bytes");
 
     let poses = dir.join("poses.json");
     let r = trainer(&["eval", "--checkpoint", &s(&out), "--scene", &s(&scene), "--split", "test", "--out", &s(&poses)]);

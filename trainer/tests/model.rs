@@ -360,3 +360,46 @@ fn gradients_stay_finite_when_windows_are_padded() {
     assert!(g.iter().all(|v| v.is_finite()), "non-finite gradient in the patch embedding");
     assert!(g.iter().any(|v| *v != 0.0));
 }
+
+/// burn draws parameter ids at random and a record stores them, so the same weights used to
+/// save as other bytes; numbered by position (`model::param_ids`), the same weights give the same
+/// file. (Two networks are made and the first's values copied into the second: the flex RNG is
+/// shared with the tests running beside this one, so a seed alone would not make them equal.)
+#[test]
+fn one_networks_weights_save_to_the_same_bytes_from_two_networks() {
+    use burn::module::{ModuleMapper, ModuleVisitor, Param};
+    #[derive(Default)]
+    struct Collect(Vec<(u64, Tensor<1>)>);
+    impl ModuleVisitor for Collect {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let value = param.val();
+            let n = value.shape().num_elements();
+            self.0.push((param.id.val(), value.reshape([n])));
+        }
+    }
+    struct Overwrite(std::vec::IntoIter<(u64, Tensor<1>)>);
+    impl ModuleMapper for Overwrite {
+        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+            let (_, value) = self.0.next().expect("same structure");
+            param.map(|old| value.reshape(old.shape()))
+        }
+    }
+    let device = Device::flex();
+    let config = NetConfig::new(Variant::Grloc, "nano", 4, 64, 64).unwrap();
+    let first = config.init(&device);
+    let mut values = Collect::default();
+    first.visit(&mut values);
+    let ids: Vec<u64> = values.0.iter().map(|(id, _)| *id).collect();
+    assert_eq!(ids, (1..=ids.len() as u64).collect::<Vec<_>>(), "float parameters numbered 1.. in visiting order");
+    let second = config.init(&device).map(&mut Overwrite(values.0.into_iter()));
+    let dir = std::env::temp_dir().join(format!("grloc-param-ids-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut files = Vec::new();
+    for (k, net) in [first, second].into_iter().enumerate() {
+        let file = dir.join(format!("model-{k}.bpk"));
+        net.into_record().save(&file).unwrap();
+        files.push(std::fs::read(&file).unwrap());
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+    assert!(files[0] == files[1], "the same weights saved from two networks differ ({} vs {} bytes)", files[0].len(), files[1].len());
+}

@@ -132,6 +132,8 @@ impl NetConfig {
         Ok(Self { variant, backbone_name: backbone_name.to_string(), backbone, grid, width, height })
     }
 
+    /// A new network, its parameters drawn from `device`'s RNG and their ids numbered by
+    /// position ([`super::param_ids`]).
     pub fn init(&self, device: &Device) -> GrlocNet {
         let branch = |rays: bool, points: bool, pose: Option<usize>| self.branch(rays, points, pose, device);
         let branches = match self.variant {
@@ -141,7 +143,7 @@ impl NetConfig {
             Variant::Shared => vec![branch(true, true, None)],
             Variant::Apr => vec![branch(false, false, Some(9))],
         };
-        GrlocNet { branches, grid: self.grid }
+        super::param_ids::number_params(GrlocNet { branches, grid: self.grid })
     }
 
     fn branch(&self, rays: bool, points: bool, pose_outputs: Option<usize>, device: &Device) -> Branch {

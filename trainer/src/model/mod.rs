@@ -1,6 +1,7 @@
-//! The network: Swin-V2 and ViT backbones, the GRLoc branches and variants, and timm weight
-//! loading.
+//! The network: Swin-V2 and ViT backbones, the GRLoc branches and variants, timm weight
+//! loading, and parameter ids numbered by position.
 pub mod grloc;
+pub mod param_ids;
 pub mod swin_v2;
 pub mod vit;
 pub mod weights;
