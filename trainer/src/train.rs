@@ -915,7 +915,7 @@ fn save_checkpoint(out: &Path, state: State) -> Result<State> {
         std::fs::remove_dir_all(&tmp).with_context(|| format!("removing {}", tmp.display()))?;
     }
     std::fs::create_dir_all(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-    state.optim.save(tmp.join(OPTIM_FILE)).map_err(|e| anyhow::anyhow!("{}: {e}", tmp.join(OPTIM_FILE).display()))?;
+    save_optimizer(&state.optim, &tmp.join(OPTIM_FILE))?;
     let State { net, optim, mut meta, ema } = state;
     net.clone().into_record().save(tmp.join(MODEL_FILE)).map_err(|e| anyhow::anyhow!("{}: {e}", tmp.join(MODEL_FILE).display()))?;
     if let Some(ema) = &ema {
@@ -935,6 +935,25 @@ fn save_checkpoint(out: &Path, state: State) -> Result<State> {
         std::fs::remove_dir_all(&old)?;
     }
     Ok(State { net, optim, meta, ema })
+}
+
+/// Saves the optimizer state with its tensors in name order. burn writes them in the order of
+/// a `HashMap`, which changes from process to process, so one state was saved as other bytes
+/// (BENCHMARKS.md, trainer, "Session 40"); in order, a checkpoint's sha256 shows it was remade.
+fn save_optimizer(optim: &ModuleOptimizer, file: &Path) -> Result<()> {
+    let named = |e: &dyn std::fmt::Display| anyhow::anyhow!("{}: {e}", file.display());
+    let reader = burn_pack::Reader::from_bytes(optim.into_bytes().map_err(|e| named(&e))?).map_err(|e| named(&e))?;
+    let (scalars, metadata) = (reader.scalars().clone(), reader.metadata().clone());
+    let mut tensors = reader.into_tensors().map_err(|e| named(&e))?;
+    tensors.sort_by(|a, b| a.name.cmp(&b.name));
+    let mut writer = burn_pack::Writer::new(tensors);
+    for (key, value) in &scalars {
+        writer = writer.with_scalar(key, *value);
+    }
+    for (key, value) in &metadata {
+        writer = writer.with_metadata(key, value);
+    }
+    writer.write_to_file(file).map_err(|e| named(&e))
 }
 
 fn sync_dir(dir: &Path) {

@@ -241,6 +241,52 @@ fn probe_domain_reads_the_domain_and_nothing_else(dir: &Path, run: &Path, scene:
     assert!(!bad.exists());
 }
 
+/// A run killed in the middle of an epoch, run again, resumes after its last checkpoint and
+/// ends with the bytes of a run that was never stopped: the weights, the weight average and
+/// the optimizer state (each epoch's sample order, real-set cycling, augmentation draws and the
+/// loss normalisation come back from the checkpoint, not from the process).
+#[test]
+fn a_killed_run_resumes_to_the_bytes_of_one_never_stopped() {
+    const EPOCHS: u64 = 4;
+    let dir = tmp("resume");
+    let scene = make_scene(&dir);
+    let halve = |img: &image::RgbImage| image::RgbImage::from_fn(img.width(), img.height(), |x, y| image::Rgb(img.get_pixel(x, y).0.map(|c| c / 2)));
+    let shards = write_shards_as(&scene, &dir.join("shards"), Some(&halve));
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let epochs = EPOCHS.to_string();
+    let args = |out: &Path| -> Vec<String> {
+        ["fit", "--shards", &s(&shards), "--out", &s(out), "--epochs", &epochs, "--batch-size", "2", "--ema-decay", "0.9", "--rot-aug", "5"].map(String::from).to_vec()
+    };
+    let whole = dir.join("whole");
+    let r = Command::new(env!("CARGO_BIN_EXE_trainer")).args(args(&whole)).output().unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+
+    let killed = dir.join("killed");
+    let meta = killed.join("checkpoint/checkpoint.json");
+    let epochs_done = || -> u64 {
+        let text = std::fs::read_to_string(&meta).unwrap_or_default();
+        serde_json::from_str::<serde_json::Value>(&text).ok().and_then(|v| v["epochs_done"].as_u64()).unwrap_or(0)
+    };
+    let mut child = Command::new(env!("CARGO_BIN_EXE_trainer")).args(args(&killed)).stderr(std::process::Stdio::null()).spawn().unwrap();
+    while epochs_done() == 0 {
+        assert!(child.try_wait().unwrap().is_none(), "the run ended before its first checkpoint");
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let at_kill = epochs_done();
+    assert!(at_kill < EPOCHS, "killed after the last epoch: nothing left to resume");
+
+    let r = Command::new(env!("CARGO_BIN_EXE_trainer")).args(args(&killed)).output().unwrap();
+    let log = String::from_utf8_lossy(&r.stderr);
+    assert!(r.status.success() && log.contains(&format!("after epoch {at_kill}")), "{log}");
+    for file in ["model.bpk", "ema.bpk", "optim.bpk"] {
+        let (a, b) = (std::fs::read(whole.join("checkpoint").join(file)).unwrap(), std::fs::read(killed.join("checkpoint").join(file)).unwrap());
+        assert!(a == b, "{file}: the resumed run (killed after epoch {at_kill}) saved other bytes than the run never stopped");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 #[test]
 fn bad_inputs_are_named_and_write_nothing() {
     let dir = tmp("bad");
