@@ -90,7 +90,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     let net = net_config.init(&device);
     let params = net.num_params();
     let mut state = train::State::new(net, AdamWConfig::new().init(), &net_config, norm, String::new());
-    let ctx = train::StepContext { lambda: 0.5, grid: args.grid, p: 2, sw: train::switches(args.variant), norm, domain_weight: Some(train::DEFAULT_DOMAIN_WEIGHT), domain_lr_mult: train::DEFAULT_DOMAIN_LR_MULT };
+    let ctx = train::StepContext { lambda: 0.5, grid: args.grid, p: 2, sw: train::switches(args.variant), norm, domain_weight: Some(train::DEFAULT_DOMAIN_WEIGHT), domain_lr_mult: train::DEFAULT_DOMAIN_LR_MULT, drop_seed: 0 };
     let step = |state: &mut train::State| train::optimisation_step(state, &refs, n_main, &devices, 1e-4, &ctx).map(|_| ());
     let t0 = Instant::now();
     step(&mut state)?;

@@ -660,7 +660,8 @@ fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<
             items = augmented.iter().collect();
         }
         let domain_weight = (!args.no_da).then_some(args.domain_weight);
-        let ctx = StepContext { lambda, grid: real.grid, p, sw, norm, domain_weight, domain_lr_mult: args.domain_lr_mult };
+        let drop_seed = drop_path_seed(args.seed, state.meta.step as u64, 0);
+        let ctx = StepContext { lambda, grid: real.grid, p, sw, norm, domain_weight, domain_lr_mult: args.domain_lr_mult, drop_seed };
         let (value, logged) = optimisation_step(state, &items, n_main, devices, lr, &ctx)
             .with_context(|| format!("epoch {}, step {}", epoch + 1, state.meta.step))?;
         state.stepped();
@@ -691,6 +692,17 @@ pub struct StepContext {
     pub domain_weight: Option<f32>,
     /// `--domain-lr-mult`.
     pub domain_lr_mult: f64,
+    /// Seed of the step's stochastic-depth masks ([`drop_path_seed`] of the run's seed and step).
+    pub drop_seed: u64,
+}
+
+/// Seed of the stochastic-depth masks of `step` on data-parallel worker `worker`: a function
+/// of the run's seed and the step alone, so that a resumed run draws the masks that a run
+/// never stopped would have.
+pub fn drop_path_seed(seed: u64, step: u64, worker: usize) -> u64 {
+    // Odd 64-bit constants (SplitMix64's increment and multiplier) spread the three inputs
+    // over the seed's bits; Pcg64::seed_from_u64 mixes the result further.
+    seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ step.wrapping_mul(0xbf58_476d_1ce4_e5b9) ^ worker as u64
 }
 
 /// One AdamW step on `items` (`[main.., real..]`: the first `n_main` are the synthetic batch,
@@ -707,6 +719,7 @@ pub fn optimisation_step(state: &mut State, items: &[&Item], n_main: usize, devi
     let k = devices.len().min(n_main).max(1);
     if k == 1 {
         let (images, targets) = data::batch(items, &ctx.norm, &devices[0]);
+        crate::model::swin_v2::seed_drop_path(ctx.drop_seed);
         let pred = state.net.forward(images, ctx.lambda);
         let (total, logged) = step_loss(&mut state.meta.weights, &pred, &targets, items, ctx)?;
         let value = check_finite(loss::scalar(&total), &logged)?;
@@ -719,12 +732,14 @@ pub fn optimisation_step(state: &mut State, items: &[&Item], n_main: usize, devi
         let handles: Vec<_> = shards
             .iter()
             .zip(devices)
-            .map(|(shard, device)| {
+            .enumerate()
+            .map(|(worker, (shard, device))| {
                 let (net, mut weights) = (state.net.clone(), state.meta.weights.clone());
                 let share = shard.main as f32 / n_main as f32;
                 scope.spawn(move || -> Result<ShardOutput> {
                     let net = net.fork(device);
                     let (images, targets) = data::batch(&shard.items, &ctx.norm, device);
+                    crate::model::swin_v2::seed_drop_path(ctx.drop_seed ^ worker as u64);
                     let pred = net.forward(images, ctx.lambda);
                     let (total, logged) = step_loss(&mut weights, &pred, &targets, &shard.items, ctx)?;
                     let value = check_finite(loss::scalar(&total), &logged)?;

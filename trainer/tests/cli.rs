@@ -243,8 +243,10 @@ fn probe_domain_reads_the_domain_and_nothing_else(dir: &Path, run: &Path, scene:
 
 /// A run killed in the middle of an epoch, run again, resumes after its last checkpoint and
 /// ends with the bytes of a run that was never stopped: the weights, the weight average and
-/// the optimizer state (each epoch's sample order, real-set cycling, augmentation draws and the
-/// loss normalisation come back from the checkpoint, not from the process).
+/// the optimizer state (each epoch's sample order, real-set cycling, augmentation draws,
+/// stochastic-depth masks and the loss normalisation come back from the checkpoint and the
+/// seed, not from the process). With drop-path it failed before the masks had their own
+/// per-step stream (they came from the backend's global RNG, which no checkpoint holds).
 #[test]
 fn a_killed_run_resumes_to_the_bytes_of_one_never_stopped() {
     const EPOCHS: u64 = 4;
@@ -255,7 +257,7 @@ fn a_killed_run_resumes_to_the_bytes_of_one_never_stopped() {
     let s = |p: &Path| p.to_str().unwrap().to_string();
     let epochs = EPOCHS.to_string();
     let args = |out: &Path| -> Vec<String> {
-        ["fit", "--shards", &s(&shards), "--out", &s(out), "--epochs", &epochs, "--batch-size", "2", "--ema-decay", "0.9", "--rot-aug", "5"].map(String::from).to_vec()
+        ["fit", "--shards", &s(&shards), "--out", &s(out), "--epochs", &epochs, "--batch-size", "2", "--ema-decay", "0.9", "--rot-aug", "5", "--drop-path", "0.2"].map(String::from).to_vec()
     };
     let whole = dir.join("whole");
     let r = Command::new(env!("CARGO_BIN_EXE_trainer")).args(args(&whole)).output().unwrap();

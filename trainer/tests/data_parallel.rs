@@ -30,7 +30,7 @@ fn two_shards_give_the_whole_batch_gradient() {
     let device = burn::tensor::Device::flex().autodiff();
     device.seed(1);
     let config = NetConfig::new(Variant::Grloc, "nano", GRID, SIZE, SIZE).unwrap();
-    let ctx = StepContext { lambda: 0.5, grid: GRID, p: 2, sw: train::switches(Variant::Grloc), norm, domain_weight: Some(train::DEFAULT_DOMAIN_WEIGHT), domain_lr_mult: train::DEFAULT_DOMAIN_LR_MULT };
+    let ctx = StepContext { lambda: 0.5, grid: GRID, p: 2, sw: train::switches(Variant::Grloc), norm, domain_weight: Some(train::DEFAULT_DOMAIN_WEIGHT), domain_lr_mult: train::DEFAULT_DOMAIN_LR_MULT, drop_seed: 0 };
 
     // A first step sets the adaptive loss weights (from its whole batch), so both runs below
     // weigh the terms the same way.
@@ -74,7 +74,7 @@ fn the_domain_lr_multiplier_scales_the_classifiers_step_and_nothing_else() {
     let device = burn::tensor::Device::flex().autodiff();
     device.seed(2);
     let config = NetConfig::new(Variant::Grloc, "nano", GRID, SIZE, SIZE).unwrap();
-    let ctx = StepContext { lambda: 0.5, grid: GRID, p: 2, sw: train::switches(Variant::Grloc), norm, domain_weight: Some(train::DEFAULT_DOMAIN_WEIGHT), domain_lr_mult: 1.0 };
+    let ctx = StepContext { lambda: 0.5, grid: GRID, p: 2, sw: train::switches(Variant::Grloc), norm, domain_weight: Some(train::DEFAULT_DOMAIN_WEIGHT), domain_lr_mult: 1.0, drop_seed: 0 };
     let mut s0 = state(config.init(&device), &config, norm, AdaptiveWeights::default());
     train::optimisation_step(&mut s0, &refs, 2, std::slice::from_ref(&device), 1e-3, &ctx).unwrap();
     let step = |mult: f64| {

@@ -13,9 +13,10 @@
 use burn::module::{Module, Param};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
-use burn::tensor::Distribution;
 use burn::tensor::activation::{gelu, relu, sigmoid, softmax};
 use burn::tensor::{Device, Int, Tensor, TensorData};
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 
 /// Additive attention mask for pairs that must not attend (timm uses -100).
@@ -265,14 +266,35 @@ impl Block {
 /// Stochastic depth (Huang et al. 2016; timm `drop_path`): in training (an autodiff device),
 /// each sample's residual branch `branch_bnc` is zeroed with probability `rate` and otherwise
 /// scaled by `1 / (1 - rate)`, so its expectation is unchanged; the identity at inference.
+/// The masks come from this thread's [`seed_drop_path`] stream.
 pub fn drop_path(branch_bnc: Tensor<3>, rate: f64) -> Tensor<3> {
     if rate <= 0.0 || !branch_bnc.device().is_autodiff() {
         return branch_bnc;
     }
     let [b, _, _] = branch_bnc.dims();
     let keep = 1.0 - rate;
-    let mask_b11 = Tensor::<3>::random([b, 1, 1], Distribution::Bernoulli(keep), &branch_bnc.device());
-    branch_bnc * mask_b11.div_scalar(keep)
+    let scale_b = DROP_PATH_RNG.with_borrow_mut(|rng| {
+        let rng = rng.get_or_insert_with(|| Pcg64::seed_from_u64(DROP_PATH_UNSEEDED));
+        (0..b).map(|_| if rng.random::<f64>() < keep { (1.0 / keep) as f32 } else { 0.0 }).collect::<Vec<f32>>()
+    });
+    let mask_b11 = Tensor::<3>::from_data(TensorData::new(scale_b, [b, 1, 1]), &branch_bnc.device());
+    branch_bnc * mask_b11
+}
+
+/// Seed of a thread's stochastic-depth stream that [`seed_drop_path`] never set.
+const DROP_PATH_UNSEEDED: u64 = 0;
+
+thread_local! {
+    /// Stochastic depth's own random stream, one per thread. The backend's RNG is one global
+    /// stream that data-parallel workers (and a checkpoint, which does not hold it) would share:
+    /// seeded per step and worker instead, the masks repeat run to run and after a resume.
+    static DROP_PATH_RNG: std::cell::RefCell<Option<Pcg64>> = const { std::cell::RefCell::new(None) };
+}
+
+/// Restarts this thread's stochastic-depth stream at `seed` (the trainer does before each
+/// forward pass: `train::drop_path_seed`).
+pub fn seed_drop_path(seed: u64) {
+    DROP_PATH_RNG.with_borrow_mut(|rng| *rng = Some(Pcg64::seed_from_u64(seed)));
 }
 
 impl WindowAttention {
