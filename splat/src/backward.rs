@@ -13,7 +13,9 @@
 //! in 64-bit fixed point instead (`fixed_point.wgsl`, twin [`crate::fixed_point`]):
 //! `grad_abs_max.wgsl` finds the frame's largest |d loss / d pixel|, which sets the scale;
 //! the rasterizer's backward adds integers, which is order-free; `fixed_to_float.wgsl` turns
-//! the sums back into the `[n][10]` floats the later stages read.
+//! the sums back into the `[n][10]` floats the later stages read. This is the default, where
+//! DESIGN.md names float atomics (`atomic<f32>` add, a compare-exchange loop elsewhere): that
+//! path stays, behind `Gradients::new(.., deterministic: false)` and `synth fit --float-atomics`.
 
 use crate::constants::{ABS_MAX_RUN, WG_SIZE};
 use crate::gaussians::{sh_band_floats, Gaussians, SH_REST_BANDS};
