@@ -264,10 +264,11 @@ fn a_killed_run_resumes_to_the_bytes_of_one_never_stopped() {
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
 
     let killed = dir.join("killed");
-    let meta = killed.join("checkpoint/checkpoint.json");
+    // The checkpoint a rerun resumes from: `checkpoint.old` where the kill fell between a
+    // save's two renames.
     let epochs_done = || -> u64 {
-        let text = std::fs::read_to_string(&meta).unwrap_or_default();
-        serde_json::from_str::<serde_json::Value>(&text).ok().and_then(|v| v["epochs_done"].as_u64()).unwrap_or(0)
+        let Ok(Some(dir)) = trainer::train::checkpoint_dir(&killed) else { return 0 };
+        trainer::train::read_meta(&dir).map_or(0, |m| m.epochs_done as u64)
     };
     let mut child = Command::new(env!("CARGO_BIN_EXE_trainer")).args(args(&killed)).stderr(std::process::Stdio::null()).spawn().unwrap();
     while epochs_done() == 0 {
