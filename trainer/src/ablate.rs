@@ -2,10 +2,11 @@
 //! trained with `trainer fit`'s settings and evaluated on the same split, everything else
 //! equal. Writes `ablation.md` (the paper's layout: median cm / deg per row), `ablation.json`
 //! and `ablation.png` (bars; over several seeds, each mean with a whisker over its seeds), and
-//! reuses rows already trained (each row is a resumable fit).
+//! reuses rows already trained (each row is a resumable fit). The table holds every row and
+//! seed the folder has finished with the same settings, not only those asked for this time.
 use std::path::PathBuf;
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use synth::plots::Bar;
 use synth::poses::ErrorSummary;
@@ -38,11 +39,14 @@ pub struct AblateArgs {
     /// Scene whose test split every row is evaluated on.
     #[command(flatten)]
     pub dataset: synth::dataset::DatasetArgs,
-    /// Only these rows (labels as in the table, comma-separated); default all.
+    /// Train only these rows (labels as in the table, comma-separated); default all. Rows
+    /// and seeds that OUT already holds finished with the same settings stay in the table
+    /// (scored again, not trained), so a table can be filled a row at a time.
     #[arg(long, value_delimiter = ',')]
     pub only: Vec<String>,
     /// Train every row once per seed (comma-separated), each into `ROW/seed-S`, and add the
-    /// mean over the seeds; empty: `--seed` alone, into `ROW`.
+    /// mean over the seeds; empty: `--seed` alone, into `ROW`. Seeds trained before into
+    /// `ROW/seed-S` with the same settings join the table too.
     #[arg(long, value_delimiter = ',')]
     pub seeds: Vec<u64>,
 }
@@ -121,34 +125,70 @@ pub fn run(args: &AblateArgs) -> Result<()> {
         // --no-da would be silently overridden row by row.
         bail!("trainer ablate: --no-da is set per row (the \"W/o DA\" row trains without DA, every other row with it); pick rows with --only, or train one variant without DA with `trainer fit --no-da`");
     }
-    let seeds: Vec<Option<u64>> = if args.seeds.is_empty() { vec![None] } else { args.seeds.iter().map(|&s| Some(s)).collect() };
+    let asked_seeds: Vec<Option<u64>> = if args.seeds.is_empty() { vec![None] } else { args.seeds.iter().map(|&s| Some(s)).collect() };
     let mut results = Vec::new();
     for (label, variant, backbone, no_da) in rows(&args.fit.backbone) {
-        if !args.only.is_empty() && !args.only.iter().any(|o| o == label) {
-            continue;
+        let asked = args.only.is_empty() || args.only.iter().any(|o| o == label);
+        let mut seeds = if asked { asked_seeds.clone() } else { Vec::new() };
+        for seed in trained_seeds(args, label)? {
+            if !seeds.contains(&seed) && train::is_finished(&row_fit_args(args, label, variant, &backbone, no_da, seed))? {
+                eprintln!("== {label}{}: trained before in {} with these settings; in the table", seed.map(|s| format!(" seed {s}")).unwrap_or_default(), args.fit.out.display());
+                seeds.push(seed);
+            }
         }
-        for &seed in &seeds {
+        seeds.sort();
+        for seed in seeds {
             results.push(train_and_score(args, label, variant, &backbone, no_da, seed)?);
         }
     }
     write_outputs(&args.fit.out, &results)
 }
 
-/// One row at one seed: `trainer fit` (resumed or skipped when already trained), then
-/// `trainer eval` on the test split.
-fn train_and_score(args: &AblateArgs, label: &str, variant: Variant, backbone: &str, no_da: bool, seed: Option<u64>) -> Result<Row> {
-    let mut out = args.fit.out.join(slug(label));
-    if let Some(s) = seed {
-        out = out.join(format!("seed-{s}"));
+/// The row folder of `label` at `seed` (`None`: the single-seed layout, `OUT/ROW`).
+fn row_dir(args: &AblateArgs, label: &str, seed: Option<u64>) -> PathBuf {
+    let dir = args.fit.out.join(slug(label));
+    match seed {
+        Some(s) => dir.join(format!("seed-{s}")),
+        None => dir,
     }
-    let fit = FitArgs {
-        out: out.clone(),
+}
+
+/// The seeds of `label` that `OUT` holds a row folder for, in this table's layout: `seed-S`
+/// folders when `--seeds` is given, else the row folder itself (`None`). Whether each is a
+/// finished run of this table's settings is for [`train::is_finished`] to say.
+fn trained_seeds(args: &AblateArgs, label: &str) -> Result<Vec<Option<u64>>> {
+    let dir = row_dir(args, label, None);
+    if args.seeds.is_empty() {
+        return Ok(if dir.is_dir() { vec![None] } else { Vec::new() });
+    }
+    let Ok(entries) = std::fs::read_dir(&dir) else { return Ok(Vec::new()) };
+    let mut seeds = Vec::new();
+    for entry in entries {
+        let name = entry.with_context(|| format!("reading {}", dir.display()))?.file_name();
+        if let Some(seed) = name.to_str().and_then(|n| n.strip_prefix("seed-")).and_then(|s| s.parse().ok()) {
+            seeds.push(Some(seed));
+        }
+    }
+    Ok(seeds)
+}
+
+/// `trainer fit`'s settings for one row at one seed: the table's, with the row's network.
+fn row_fit_args(args: &AblateArgs, label: &str, variant: Variant, backbone: &str, no_da: bool, seed: Option<u64>) -> FitArgs {
+    FitArgs {
+        out: row_dir(args, label, seed),
         variant,
         backbone: backbone.to_string(),
         no_da,
         seed: seed.unwrap_or(args.fit.seed),
         ..args.fit.clone()
-    };
+    }
+}
+
+/// One row at one seed: `trainer fit` (resumed or skipped when already trained), then
+/// `trainer eval` on the test split.
+fn train_and_score(args: &AblateArgs, label: &str, variant: Variant, backbone: &str, no_da: bool, seed: Option<u64>) -> Result<Row> {
+    let fit = row_fit_args(args, label, variant, backbone, no_da, seed);
+    let out = fit.out.clone();
     let seed_note = seed.map(|s| format!(" --seed {s}")).unwrap_or_default();
     eprintln!("== {label}: trainer fit --variant {} --backbone {backbone}{}{seed_note}", variant.as_str(), if no_da { " --no-da" } else { "" });
     train::run(&fit)?;

@@ -421,6 +421,14 @@ fn run_key(args: &FitArgs) -> Result<String> {
     Ok(key)
 }
 
+/// Whether `args.out` holds a finished run of exactly these settings (its checkpoint's run
+/// key, and every epoch done): [`run`] would train it no further.
+pub fn is_finished(args: &FitArgs) -> Result<bool> {
+    let Some(dir) = checkpoint_dir(&args.out)? else { return Ok(false) };
+    let Ok(meta) = read_meta(&dir) else { return Ok(false) };
+    Ok(meta.epochs_done >= args.epochs && meta.run_key == run_key(args)?)
+}
+
 fn load_sets(args: &FitArgs) -> Result<(Set, Option<Set>, SceneNorm)> {
     synth::shard::manifest::check_training_shards(&args.shards)?;
     let real = data::load_samples(&args.shards, Domain::Real, args.verify)?;
