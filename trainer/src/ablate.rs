@@ -63,6 +63,9 @@ struct Row {
     median_r_deg: f64,
     within_5cm_5deg: f64,
     frames: usize,
+    /// Seconds the row's training took (its checkpoint's curve; summed over resumes); a seed
+    /// mean's is the mean.
+    train_seconds: f64,
     /// A seed mean's spread over its seeds; `None` on a per-seed row.
     #[serde(skip_serializing_if = "Option::is_none")]
     spread: Option<Spread>,
@@ -202,6 +205,7 @@ fn train_and_score(args: &AblateArgs, label: &str, variant: Variant, backbone: &
     eval::run(&eval_args)?;
     let file = synth::poses::read_poses(&poses)?;
     let s: ErrorSummary = synth::poses::summarize(&file.errors());
+    let train_seconds = train::checkpoint_dir(&out)?.map(|dir| train::read_meta(&dir)).transpose()?.and_then(|m| m.curve.last().map(|c| c.seconds)).unwrap_or(0.0);
     Ok(Row {
         label: label.to_string(),
         seed,
@@ -212,6 +216,7 @@ fn train_and_score(args: &AblateArgs, label: &str, variant: Variant, backbone: &
         median_r_deg: s.median_r_deg,
         within_5cm_5deg: s.within_5cm_5deg,
         frames: s.n,
+        train_seconds,
         spread: None,
     })
 }
@@ -235,6 +240,7 @@ fn seed_means(rows: &[Row]) -> Vec<Row> {
                 median_t_cm: mean(|r| r.median_t_cm),
                 median_r_deg: mean(|r| r.median_r_deg),
                 within_5cm_5deg: mean(|r| r.within_5cm_5deg),
+                train_seconds: mean(|r| r.train_seconds),
                 spread: Some(Spread::of(&group)),
                 ..group[0].clone()
             }
@@ -312,7 +318,7 @@ mod tests {
     use super::*;
 
     fn row(label: &str, seed: Option<u64>, t: f64, r: f64) -> Row {
-        Row { label: label.into(), seed, variant: String::new(), backbone: "nano".into(), no_da: false, median_t_cm: t, median_r_deg: r, within_5cm_5deg: 0.0, frames: 100, spread: None }
+        Row { label: label.into(), seed, variant: String::new(), backbone: "nano".into(), no_da: false, median_t_cm: t, median_r_deg: r, within_5cm_5deg: 0.0, frames: 100, train_seconds: 0.0, spread: None }
     }
 
     #[test]

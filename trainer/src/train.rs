@@ -255,6 +255,8 @@ pub struct CurvePoint {
     pub val_raw_median_t_cm: Option<f64>,
     #[serde(default)]
     pub val_raw_median_r_deg: Option<f64>,
+    /// Seconds of training (validation included) up to this epoch's end, summed over the
+    /// processes that trained the run; an epoch a kill cut short is not counted.
     pub seconds: f64,
 }
 
@@ -340,6 +342,7 @@ pub fn run(args: &FitArgs) -> Result<()> {
     let total_steps = steps_per_epoch * args.epochs;
     let bar = progress_bar(total_steps as u64, state.meta.step as u64);
     let start = Instant::now();
+    let seconds_before = state.meta.curve.last().map_or(0.0, |c| c.seconds);
     for epoch in state.meta.epochs_done..args.epochs {
         let loss = train_epoch(args, &mut state, &real, synthetic.as_ref(), epoch, total_steps, &devices, &bar)?;
         let (val_t, val_r) = validate(state.ema.as_ref().map_or(&state.net, |e| &e.net), &state.meta.norm, &validation, &device);
@@ -362,7 +365,7 @@ pub fn run(args: &FitArgs) -> Result<()> {
             val_median_r_deg: val_r,
             val_raw_median_t_cm: raw_t,
             val_raw_median_r_deg: raw_r,
-            seconds: start.elapsed().as_secs_f64(),
+            seconds: seconds_before + start.elapsed().as_secs_f64(),
         });
         state = save_checkpoint(&args.out, state)?;
         write_curve(&args.out, &state.meta.curve)?;

@@ -287,6 +287,10 @@ fn a_killed_run_resumes_to_the_bytes_of_one_never_stopped() {
         let (a, b) = (std::fs::read(whole.join("checkpoint").join(file)).unwrap(), std::fs::read(killed.join("checkpoint").join(file)).unwrap());
         assert!(a == b, "{file}: the resumed run (killed after epoch {at_kill}) saved other bytes than the run never stopped");
     }
+    // Its curve counts the seconds of both processes: they rise epoch to epoch across the resume.
+    let curve: serde_json::Value = serde_json::from_slice(&std::fs::read(killed.join("curve.json")).unwrap()).unwrap();
+    let seconds: Vec<f64> = curve.as_array().unwrap().iter().map(|c| c["seconds"].as_f64().unwrap()).collect();
+    assert!(seconds.len() == EPOCHS as usize && seconds.windows(2).all(|w| w[1] > w[0]), "{seconds:?}");
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -313,6 +317,8 @@ fn ablate_one_row_at_a_time_fills_one_table() {
     let labels: Vec<&str> = second["rows"].as_array().unwrap().iter().map(|r| r["label"].as_str().unwrap()).collect();
     assert_eq!(labels, ["APR", "GRLoc"], "{log}");
     assert_eq!(second["rows"][0], first["rows"][0], "APR scored again from its checkpoint gives its first scores");
+    let apr_curve: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("apr/seed-3/curve.json")).unwrap()).unwrap();
+    assert_eq!(second["rows"][0]["train_seconds"], apr_curve[0]["seconds"], "a row's training seconds are its curve's");
     assert!(log.contains("APR seed 3: trained before"), "{log}");
     assert_eq!(std::fs::read(out.join("apr/seed-3/checkpoint/checkpoint.json")).unwrap(), apr_meta, "APR was not trained again");
     assert!(std::fs::read_to_string(out.join("ablation.md")).unwrap().contains("GRLoc / APR (seed means)"));
