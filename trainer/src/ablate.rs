@@ -257,8 +257,8 @@ fn grloc_over_apr(means: &[Row]) -> Option<(f64, f64)> {
 }
 
 /// The Markdown table: one line per row and seed; with several seeds, each label's mean with
-/// its spread (sd and range of the per-seed medians), and GRLoc's ratio to APR when both were
-/// trained.
+/// its spread (sd and range of the per-seed medians) where it has more than one, and GRLoc's
+/// ratio to APR when both were trained.
 fn table_markdown(rows: &[Row]) -> String {
     let multi = rows.iter().any(|r| r.seed.is_some());
     let mut md = String::from(if multi {
@@ -279,7 +279,8 @@ fn table_markdown(rows: &[Row]) -> String {
     }
     if multi {
         let means = seed_means(rows);
-        for r in &means {
+        // A label trained at one seed has its one line already: its mean would repeat it.
+        for r in means.iter().filter(|r| r.spread.as_ref().is_some_and(|s| s.seeds > 1)) {
             md.push_str(&line(r, &format!("mean of {}", r.spread.as_ref().map_or(0, |s| s.seeds))));
         }
         if let Some((t, r)) = grloc_over_apr(&means) {
@@ -347,6 +348,12 @@ mod tests {
         assert_eq!((s.seeds, s.min_t_cm, s.max_t_cm, s.min_r_deg, s.max_r_deg), (3, 146.8, 161.8, 44.36, 95.54));
         assert!(md.contains("| APR | 2 | 146.80/44.36 | 0.0% | | | |"), "{md}");
         assert!(md.contains("GRLoc / APR (seed means): 0.62x translation, 0.21x rotation"), "{md}");
+        // A label at one seed among them gets its line and no mean that repeats it.
+        let mut with_one = rows.clone();
+        with_one.push(row("Share", Some(1), 90.0, 15.0));
+        let md_one = table_markdown(&with_one);
+        assert!(md_one.contains("| Share | 1 | 90.00/15.00 |") && !md_one.contains("| Share | mean of 1 |"), "{md_one}");
+        assert!(md_one.contains("| GRLoc | mean of 3 |"), "{md_one}");
         // The plotted bar of a seed mean carries its seeds' range; a per-seed row has none.
         assert_eq!(means[1].bar().t_range, Some((81.3, 105.3)));
         assert_eq!(means[1].bar().r_range, Some((13.82, 17.94)));
