@@ -132,16 +132,17 @@ pub fn run(args: &AblateArgs) -> Result<()> {
     let mut results = Vec::new();
     for (label, variant, backbone, no_da) in rows(&args.fit.backbone) {
         let asked = args.only.is_empty() || args.only.iter().any(|o| o == label);
-        let mut seeds = if asked { asked_seeds.clone() } else { Vec::new() };
+        // (seed, asked for): only what was asked for is trained (or restarted with --restart).
+        let mut seeds: Vec<(Option<u64>, bool)> = if asked { asked_seeds.iter().map(|&s| (s, true)).collect() } else { Vec::new() };
         for seed in trained_seeds(args, label)? {
-            if !seeds.contains(&seed) && train::is_finished(&row_fit_args(args, label, variant, &backbone, no_da, seed))? {
+            if !seeds.iter().any(|(s, _)| *s == seed) && train::is_finished(&row_fit_args(args, label, variant, &backbone, no_da, seed))? {
                 eprintln!("== {label}{}: trained before in {} with these settings; in the table", seed.map(|s| format!(" seed {s}")).unwrap_or_default(), args.fit.out.display());
-                seeds.push(seed);
+                seeds.push((seed, false));
             }
         }
         seeds.sort();
-        for seed in seeds {
-            results.push(train_and_score(args, label, variant, &backbone, no_da, seed)?);
+        for (seed, asked) in seeds {
+            results.push(train_and_score(args, label, variant, &backbone, no_da, seed, asked)?);
         }
     }
     write_outputs(&args.fit.out, &results)
@@ -187,10 +188,12 @@ fn row_fit_args(args: &AblateArgs, label: &str, variant: Variant, backbone: &str
     }
 }
 
-/// One row at one seed: `trainer fit` (resumed or skipped when already trained), then
-/// `trainer eval` on the test split.
-fn train_and_score(args: &AblateArgs, label: &str, variant: Variant, backbone: &str, no_da: bool, seed: Option<u64>) -> Result<Row> {
-    let fit = row_fit_args(args, label, variant, backbone, no_da, seed);
+/// One row at one seed: `trainer fit` (resumed or skipped when already trained; `--restart`
+/// only where `asked` for), then `trainer eval` on the test split.
+#[allow(clippy::too_many_arguments)]
+fn train_and_score(args: &AblateArgs, label: &str, variant: Variant, backbone: &str, no_da: bool, seed: Option<u64>, asked: bool) -> Result<Row> {
+    let mut fit = row_fit_args(args, label, variant, backbone, no_da, seed);
+    fit.restart &= asked;
     let out = fit.out.clone();
     let seed_note = seed.map(|s| format!(" --seed {s}")).unwrap_or_default();
     eprintln!("== {label}: trainer fit --variant {} --backbone {backbone}{}{seed_note}", variant.as_str(), if no_da { " --no-da" } else { "" });

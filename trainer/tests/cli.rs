@@ -295,8 +295,8 @@ fn a_killed_run_resumes_to_the_bytes_of_one_never_stopped() {
 }
 
 /// `trainer ablate` one row at a time: the second call trains only its row, and its table holds
-/// the first call's row too, scored from the same checkpoint (not trained again), with the
-/// GRLoc / APR ratio of the two.
+/// the first call's row too, scored from the same checkpoint (not trained again, even with
+/// `--restart`), with the GRLoc / APR ratio of the two.
 #[test]
 fn ablate_one_row_at_a_time_fills_one_table() {
     let dir = tmp("ablate");
@@ -304,16 +304,19 @@ fn ablate_one_row_at_a_time_fills_one_table() {
     let shards = write_shards(&scene, &dir);
     let out = dir.join("ablate");
     let s = |p: &Path| p.to_str().unwrap().to_string();
-    let ablate_for = |epochs: &str, row: &str| {
-        let r = trainer(&["ablate", "--shards", &s(&shards), "--scene", &s(&scene), "--out", &s(&out), "--epochs", epochs, "--batch-size", "4", "--seeds", "3", "--only", row]);
+    let ablate_for = |epochs: &str, row: &str, extra: &[&str]| {
+        let (shards_arg, scene_arg, out_arg) = (s(&shards), s(&scene), s(&out));
+        let mut args = vec!["ablate", "--shards", &shards_arg, "--scene", &scene_arg, "--out", &out_arg, "--epochs", epochs, "--batch-size", "4", "--seeds", "3", "--only", row];
+        args.extend_from_slice(extra);
+        let r = trainer(&args);
         assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
         let table: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("ablation.json")).unwrap()).unwrap();
         (String::from_utf8_lossy(&r.stderr).to_string(), table)
     };
-    let ablate = |row: &str| ablate_for("1", row);
-    let (_, first) = ablate("APR");
+    let (_, first) = ablate_for("1", "APR", &[]);
     let apr_meta = std::fs::read(out.join("apr/seed-3/checkpoint/checkpoint.json")).unwrap();
-    let (log, second) = ablate("GRLoc");
+    // --restart restarts the rows asked for, not the ones found.
+    let (log, second) = ablate_for("1", "GRLoc", &["--restart"]);
     let labels: Vec<&str> = second["rows"].as_array().unwrap().iter().map(|r| r["label"].as_str().unwrap()).collect();
     assert_eq!(labels, ["APR", "GRLoc"], "{log}");
     assert_eq!(second["rows"][0], first["rows"][0], "APR scored again from its checkpoint gives its first scores");
@@ -323,7 +326,7 @@ fn ablate_one_row_at_a_time_fills_one_table() {
     assert_eq!(std::fs::read(out.join("apr/seed-3/checkpoint/checkpoint.json")).unwrap(), apr_meta, "APR was not trained again");
     assert!(std::fs::read_to_string(out.join("ablation.md")).unwrap().contains("GRLoc / APR (seed means)"));
     // Other settings make another table: the 1-epoch APR is not a row of a 2-epoch one.
-    let (log, third) = ablate_for("2", "GRLoc");
+    let (log, third) = ablate_for("2", "GRLoc", &[]);
     let labels: Vec<&str> = third["rows"].as_array().unwrap().iter().map(|r| r["label"].as_str().unwrap()).collect();
     assert_eq!(labels, ["GRLoc"], "{log}");
     std::fs::remove_dir_all(&dir).ok();
