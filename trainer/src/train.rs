@@ -671,7 +671,7 @@ fn train_epoch(args: &FitArgs, state: &mut State, real: &Set, synthetic: Option<
             items = augmented.iter().collect();
         }
         let domain_weight = (!args.no_da).then_some(args.domain_weight);
-        let drop_seed = drop_path_seed(args.seed, state.meta.step as u64, 0);
+        let drop_seed = drop_path_seed(args.seed, state.meta.step as u64);
         let ctx = StepContext { lambda, grid: real.grid, p, sw, norm, domain_weight, domain_lr_mult: args.domain_lr_mult, drop_seed };
         let (value, logged) = optimisation_step(state, &items, n_main, devices, lr, &ctx)
             .with_context(|| format!("epoch {}, step {}", epoch + 1, state.meta.step))?;
@@ -707,13 +707,13 @@ pub struct StepContext {
     pub drop_seed: u64,
 }
 
-/// Seed of the stochastic-depth masks of `step` on data-parallel worker `worker`: a function
-/// of the run's seed and the step alone, so that a resumed run draws the masks that a run
-/// never stopped would have.
-pub fn drop_path_seed(seed: u64, step: u64, worker: usize) -> u64 {
-    // Odd 64-bit constants (SplitMix64's increment and multiplier) spread the three inputs
-    // over the seed's bits; Pcg64::seed_from_u64 mixes the result further.
-    seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ step.wrapping_mul(0xbf58_476d_1ce4_e5b9) ^ worker as u64
+/// Seed of the stochastic-depth masks of `step`: a function of the run's seed and the step
+/// alone, so that a resumed run draws the masks that a run never stopped would have
+/// (data-parallel worker k seeds its stream with this `^ k`).
+pub fn drop_path_seed(seed: u64, step: u64) -> u64 {
+    // Odd 64-bit constants (SplitMix64's increment and multiplier) spread the two inputs over
+    // the seed's bits; Pcg64::seed_from_u64 mixes the result further.
+    seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ step.wrapping_mul(0xbf58_476d_1ce4_e5b9)
 }
 
 /// One AdamW step on `items` (`[main.., real..]`: the first `n_main` are the synthetic batch,
