@@ -375,12 +375,31 @@ pub fn run(args: &FitArgs) -> Result<()> {
     Ok(())
 }
 
-/// The settings a checkpoint must share with this run to be resumed. Settings added later
-/// append to it only when set, so checkpoints written before them still resume.
+/// The settings a checkpoint must share with this run to be resumed: the shards by content
+/// (the manifest's [`content_digest`](synth::shard::manifest::Manifest::content_digest)), so
+/// the same set under another folder resumes and a re-rendered one does not, then the
+/// training settings. Settings added later append to it only when set, so checkpoints
+/// written before them still resume.
 fn run_key(args: &FitArgs) -> Result<String> {
+    let manifest = synth::shard::manifest::read_manifest(&args.shards)?;
+    Ok(format!("shards {}|{}", manifest.content_digest(), settings_key(args)?))
+}
+
+/// The key of checkpoints written before the shards were keyed by content: the shards'
+/// path in place of their digest. Such a checkpoint still resumes from the same path.
+fn path_run_key(args: &FitArgs) -> Result<String> {
+    Ok(format!("{}|{}", args.shards.display(), settings_key(args)?))
+}
+
+/// Whether a checkpoint keyed `stored` belongs to this run (by either key).
+fn same_run(stored: &str, args: &FitArgs) -> Result<bool> {
+    Ok(stored == run_key(args)? || stored == path_run_key(args)?)
+}
+
+/// Every setting of [`run_key`] but the shards.
+fn settings_key(args: &FitArgs) -> Result<String> {
     let mut key = format!(
-        "{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}",
-        args.shards.display(),
+        "{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}|{}",
         args.variant.as_str(),
         args.backbone,
         args.epochs,
@@ -429,7 +448,7 @@ fn run_key(args: &FitArgs) -> Result<String> {
 pub fn is_finished(args: &FitArgs) -> Result<bool> {
     let Some(dir) = checkpoint_dir(&args.out)? else { return Ok(false) };
     let Ok(meta) = read_meta(&dir) else { return Ok(false) };
-    Ok(meta.epochs_done >= args.epochs && meta.run_key == run_key(args)?)
+    Ok(meta.epochs_done >= args.epochs && same_run(&meta.run_key, args)?)
 }
 
 fn load_sets(args: &FitArgs) -> Result<(Set, Option<Set>, SceneNorm)> {
@@ -474,7 +493,7 @@ fn resume_or_init(args: &FitArgs, net_config: &NetConfig, norm: SceneNorm, devic
         let Some(meta) = read_meta_of_this_version(&dir)? else {
             return fresh_state(args, net_config, norm, key, device);
         };
-        if meta.run_key == key && meta.net == *net_config {
+        if same_run(&meta.run_key, args)? && meta.net == *net_config {
             let net = load_model(&dir, &meta.net, device)?;
             let optim = optimizer(args).load(dir.join(OPTIM_FILE)).map_err(|e| anyhow::anyhow!("{}: {e}", dir.join(OPTIM_FILE).display()))?;
             let ema = match meta.ema_decay {
@@ -482,6 +501,8 @@ fn resume_or_init(args: &FitArgs, net_config: &NetConfig, norm: SceneNorm, devic
                 None => None,
             };
             eprintln!("resuming from {} after epoch {}", dir.display(), meta.epochs_done);
+            // A checkpoint keyed by the shards' path is re-keyed by their content from now on.
+            let meta = CheckpointMeta { run_key: key, ..meta };
             return Ok(State { net, optim, meta, ema });
         }
         eprintln!("{}: checkpoint of a different run (settings changed): starting afresh", dir.display());
@@ -1034,7 +1055,7 @@ mod tests {
         // The other jitters are the photos' on the renders too.
         assert_eq!(j.for_item(true).brightness, j.for_item(false).brightness);
         assert!(!j.is_identity());
-        assert_ne!(run_key(&both).unwrap(), run_key(&real_only).unwrap());
+        assert_ne!(settings_key(&both).unwrap(), settings_key(&real_only).unwrap());
         assert!(Cli::try_parse_from(["fit", "--shards", "s", "--out", "o", "--wb-jitter-real-only"]).is_err());
     }
 
@@ -1051,7 +1072,7 @@ mod tests {
         assert!(help.contains(&stated), "{stated} not in\n{help}");
         // A run keyed before the default moved (1e-3, written into the key as `0.001`) still
         // resumes when its learning rate is given explicitly.
-        let key = run_key(&parse(&["--lr", "1e-3", "--batch-size", "4"])).unwrap();
+        let key = settings_key(&parse(&["--lr", "1e-3", "--batch-size", "4"])).unwrap();
         assert!(key.contains("|nano|30|4|0.001|0.3|"), "{key}");
     }
 
@@ -1106,14 +1127,56 @@ mod tests {
         let (a, b) = (dir.join("a.safetensors"), dir.join("b.safetensors"));
         std::fs::write(&a, b"weights one").unwrap();
         std::fs::write(&b, b"weights one").unwrap();
-        let key = |f: &Path| run_key(&parse(&["--pretrained", f.to_str().unwrap()])).unwrap();
+        let key = |f: &Path| settings_key(&parse(&["--pretrained", f.to_str().unwrap()])).unwrap();
         let (ka, kb) = (key(&a), key(&b));
         assert_eq!(ka, kb);
-        assert_ne!(ka, run_key(&parse(&[])).unwrap());
+        assert_ne!(ka, settings_key(&parse(&[])).unwrap());
         std::fs::write(&a, b"weights two").unwrap();
         assert_ne!(key(&a), kb);
-        let err = run_key(&parse(&["--pretrained", dir.join("none").to_str().unwrap()])).unwrap_err();
+        let err = settings_key(&parse(&["--pretrained", dir.join("none").to_str().unwrap()])).unwrap_err();
         assert!(format!("{err:#}").contains("none"), "{err:#}");
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    fn manifest_with(shas: &[&str]) -> synth::shard::manifest::Manifest {
+        use synth::shard::manifest::{Manifest, Planned, ShardEntry};
+        let planned = Planned { shards: shas.len(), real_samples: shas.len(), synthetic_samples: 0 };
+        let mut m = Manifest::new(serde_json::json!({}), planned, None);
+        for (index, sha) in shas.iter().enumerate() {
+            let file = format!("real-{index:06}.tar");
+            m.record(ShardEntry { file, domain: Domain::Real, index, samples: 1, bytes: 1, sha256: sha.to_string(), first_key: String::new(), last_key: String::new() });
+        }
+        m
+    }
+
+    /// The shards are keyed by content: the same manifest in two folders is one run, another
+    /// shard's checksum another; a checkpoint keyed by path (written before) still matches.
+    #[test]
+    fn the_run_key_holds_the_shards_content_not_their_folder() {
+        let root = std::env::temp_dir().join(format!("trainer-shards-key-{}", std::process::id()));
+        let (a, b) = (root.join("a"), root.join("b"));
+        for dir in [&a, &b] {
+            std::fs::create_dir_all(dir).unwrap();
+            synth::shard::manifest::write_manifest(dir, &manifest_with(&["00", "11"])).unwrap();
+        }
+        let args = |dir: &Path| Cli::try_parse_from(["fit", "--shards", dir.to_str().unwrap(), "--out", "out"]).unwrap().fit;
+        let (ka, kb) = (run_key(&args(&a)).unwrap(), run_key(&args(&b)).unwrap());
+        assert_eq!(ka, kb);
+        // The digest by an independent path: sha256sum over the same lines.
+        let lines = "real-000000.tar 00\nreal-000001.tar 11\n";
+        if let Ok(out) = std::process::Command::new("sh").arg("-c").arg(format!("printf '{lines}' | sha256sum")).output() {
+            let digest = String::from_utf8_lossy(&out.stdout).split_whitespace().next().unwrap_or_default().to_string();
+            assert!(ka.starts_with(&format!("shards {digest}|")), "{ka} vs {digest}");
+        }
+        synth::shard::manifest::write_manifest(&b, &manifest_with(&["00", "12"])).unwrap();
+        assert_ne!(run_key(&args(&b)).unwrap(), ka);
+        // A checkpoint of the path key resumes from its path only.
+        let legacy = format!("{}|{}", a.display(), settings_key(&args(&a)).unwrap());
+        assert!(same_run(&legacy, &args(&a)).unwrap());
+        assert!(!same_run(&legacy, &args(&b)).unwrap());
+        assert!(same_run(&ka, &args(&a)).unwrap());
+        let err = run_key(&args(&root.join("none"))).unwrap_err();
+        assert!(format!("{err:#}").contains("none"), "{err:#}");
+        std::fs::remove_dir_all(&root).unwrap();
     }
 }

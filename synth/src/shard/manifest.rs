@@ -80,6 +80,18 @@ impl Manifest {
         self.shards.iter().filter(|s| s.domain == domain).map(|s| s.samples).sum()
     }
 
+    /// The set's content in one sha256: over each listed shard's file name (which names its
+    /// domain) and sha256, in plan order. The same shards copied to another folder give the same digest,
+    /// one re-rendered shard another; no file is read.
+    pub fn content_digest(&self) -> String {
+        use sha2::Digest;
+        let mut h = sha2::Sha256::new();
+        for s in &self.shards {
+            h.update(format!("{} {}\n", s.file, s.sha256).as_bytes());
+        }
+        super::hex(&h.finalize())
+    }
+
     /// Adds or replaces the entry of a shard, keeping plan order.
     pub fn record(&mut self, entry: ShardEntry) {
         self.shards.retain(|s| s.index != entry.index);
