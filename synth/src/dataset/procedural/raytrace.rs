@@ -67,123 +67,135 @@ pub fn intersect(scene: &Scene, origin: DVec3, dir: DVec3, t_min: f64, t_max: f6
 /// Nearest hit with one shape: (t, outward or plane normal, surface coordinates).
 fn intersect_shape(shape: &Shape, o: DVec3, d: DVec3, t_min: f64, t_max: f64) -> Option<(f64, DVec3, DVec2)> {
     match shape {
-        Shape::Cuboid { min, max } => {
-            let inv = d.recip();
-            let t0 = (*min - o) * inv;
-            let t1 = (*max - o) * inv;
-            let near = t0.min(t1);
-            let far = t0.max(t1);
-            let t_near = near.max_element();
-            let t_far = far.min_element();
-            if t_near > t_far {
-                return None;
-            }
-            // Entry face: the axis whose slab is entered last.
-            let (t, axis, sign) = if t_near > t_min {
-                let axis = if near.x >= near.y && near.x >= near.z {
-                    0
-                } else if near.y >= near.z {
-                    1
-                } else {
-                    2
-                };
-                (t_near, axis, -d[axis].signum())
-            } else {
-                // The origin is inside: the exit face.
-                let axis = if far.x <= far.y && far.x <= far.z {
-                    0
-                } else if far.y <= far.z {
-                    1
-                } else {
-                    2
-                };
-                (t_far, axis, d[axis].signum())
-            };
-            if t <= t_min || t >= t_max {
-                return None;
-            }
-            let mut n = DVec3::ZERO;
-            n[axis] = sign;
-            let p = o + d * t - *min;
-            let st = match axis {
-                0 => DVec2::new(p.y, p.z),
-                1 => DVec2::new(p.x, p.z),
-                _ => DVec2::new(p.x, p.y),
-            };
-            Some((t, n, st))
-        }
-        Shape::Sphere { centre, radius } => {
-            let oc = o - *centre;
-            let a = d.length_squared();
-            let half_b = oc.dot(d);
-            let c = oc.length_squared() - radius * radius;
-            let disc = half_b * half_b - a * c;
-            if disc < 0.0 {
-                return None;
-            }
+        Shape::Cuboid { min, max } => intersect_cuboid(*min, *max, o, d, t_min, t_max),
+        Shape::Sphere { centre, radius } => intersect_sphere(*centre, *radius, o, d, t_min, t_max),
+        Shape::Cylinder { base, radius, height } => intersect_cylinder(*base, *radius, *height, o, d, t_min, t_max),
+        Shape::Panel { origin, u, v } => intersect_panel(*origin, *u, *v, o, d, t_min, t_max),
+    }
+}
+
+/// Slab test: the entry face, or the exit face when `o` is inside.
+fn intersect_cuboid(min: DVec3, max: DVec3, o: DVec3, d: DVec3, t_min: f64, t_max: f64) -> Option<(f64, DVec3, DVec2)> {
+    let inv = d.recip();
+    let t0 = (min - o) * inv;
+    let t1 = (max - o) * inv;
+    let near = t0.min(t1);
+    let far = t0.max(t1);
+    let t_near = near.max_element();
+    let t_far = far.min_element();
+    if t_near > t_far {
+        return None;
+    }
+    // Entry face: the axis whose slab is entered last.
+    let (t, axis, sign) = if t_near > t_min {
+        let axis = if near.x >= near.y && near.x >= near.z {
+            0
+        } else if near.y >= near.z {
+            1
+        } else {
+            2
+        };
+        (t_near, axis, -d[axis].signum())
+    } else {
+        // The origin is inside: the exit face.
+        let axis = if far.x <= far.y && far.x <= far.z {
+            0
+        } else if far.y <= far.z {
+            1
+        } else {
+            2
+        };
+        (t_far, axis, d[axis].signum())
+    };
+    if t <= t_min || t >= t_max {
+        return None;
+    }
+    let mut n = DVec3::ZERO;
+    n[axis] = sign;
+    let p = o + d * t - min;
+    let st = match axis {
+        0 => DVec2::new(p.y, p.z),
+        1 => DVec2::new(p.x, p.z),
+        _ => DVec2::new(p.x, p.y),
+    };
+    Some((t, n, st))
+}
+
+/// The nearer root in range; (longitude, colatitude) arc lengths as surface coordinates.
+fn intersect_sphere(centre: DVec3, radius: f64, o: DVec3, d: DVec3, t_min: f64, t_max: f64) -> Option<(f64, DVec3, DVec2)> {
+    let oc = o - centre;
+    let a = d.length_squared();
+    let half_b = oc.dot(d);
+    let c = oc.length_squared() - radius * radius;
+    let disc = half_b * half_b - a * c;
+    if disc < 0.0 {
+        return None;
+    }
+    let sq = disc.sqrt();
+    let t = [(-half_b - sq) / a, (-half_b + sq) / a].into_iter().find(|t| *t > t_min && *t < t_max)?;
+    let n = (o + d * t - centre) / radius;
+    let st = DVec2::new(n.y.atan2(n.x) * radius, n.z.clamp(-1.0, 1.0).acos() * radius);
+    Some((t, n, st))
+}
+
+/// Upright (z) cylinder on `base`: the side wall, then the two caps, the nearest in range.
+fn intersect_cylinder(base: DVec3, radius: f64, height: f64, o: DVec3, d: DVec3, t_min: f64, t_max: f64) -> Option<(f64, DVec3, DVec2)> {
+    let oc = o - base;
+    let mut best: Option<(f64, DVec3, DVec2)> = None;
+    let mut limit = t_max;
+    let a = d.x * d.x + d.y * d.y;
+    if a > PARALLEL_EPSILON {
+        let half_b = oc.x * d.x + oc.y * d.y;
+        let c = oc.x * oc.x + oc.y * oc.y - radius * radius;
+        let disc = half_b * half_b - a * c;
+        if disc >= 0.0 {
             let sq = disc.sqrt();
-            let t = [(-half_b - sq) / a, (-half_b + sq) / a].into_iter().find(|t| *t > t_min && *t < t_max)?;
-            let n = (o + d * t - *centre) / *radius;
-            let st = DVec2::new(n.y.atan2(n.x) * radius, n.z.clamp(-1.0, 1.0).acos() * radius);
-            Some((t, n, st))
-        }
-        Shape::Cylinder { base, radius, height } => {
-            let oc = o - *base;
-            let mut best: Option<(f64, DVec3, DVec2)> = None;
-            let mut limit = t_max;
-            let a = d.x * d.x + d.y * d.y;
-            if a > PARALLEL_EPSILON {
-                let half_b = oc.x * d.x + oc.y * d.y;
-                let c = oc.x * oc.x + oc.y * oc.y - radius * radius;
-                let disc = half_b * half_b - a * c;
-                if disc >= 0.0 {
-                    let sq = disc.sqrt();
-                    for t in [(-half_b - sq) / a, (-half_b + sq) / a] {
-                        let z = oc.z + d.z * t;
-                        if t > t_min && t < limit && (0.0..=*height).contains(&z) {
-                            let p = oc + d * t;
-                            let n = DVec3::new(p.x, p.y, 0.0) / *radius;
-                            best = Some((t, n, DVec2::new(p.y.atan2(p.x) * radius, z)));
-                            limit = t;
-                            break;
-                        }
-                    }
+            for t in [(-half_b - sq) / a, (-half_b + sq) / a] {
+                let z = oc.z + d.z * t;
+                if t > t_min && t < limit && (0.0..=height).contains(&z) {
+                    let p = oc + d * t;
+                    let n = DVec3::new(p.x, p.y, 0.0) / radius;
+                    best = Some((t, n, DVec2::new(p.y.atan2(p.x) * radius, z)));
+                    limit = t;
+                    break;
                 }
             }
-            if d.z.abs() > PARALLEL_EPSILON {
-                for (z, nz) in [(0.0, -1.0), (*height, 1.0)] {
-                    let t = (z - oc.z) / d.z;
-                    if t > t_min && t < limit {
-                        let p = oc + d * t;
-                        if p.x * p.x + p.y * p.y <= radius * radius {
-                            best = Some((t, DVec3::new(0.0, 0.0, nz), DVec2::new(p.x, p.y)));
-                            limit = t;
-                        }
-                    }
-                }
-            }
-            best
-        }
-        Shape::Panel { origin, u, v } => {
-            let n = u.cross(*v);
-            let denom = n.dot(d);
-            if denom.abs() < PARALLEL_EPSILON {
-                return None;
-            }
-            let t = n.dot(*origin - o) / denom;
-            if t <= t_min || t >= t_max {
-                return None;
-            }
-            let p = o + d * t - *origin;
-            let a = p.dot(*u) / u.length_squared();
-            let b = p.dot(*v) / v.length_squared();
-            let range = -PANEL_EDGE_SLACK..=1.0 + PANEL_EDGE_SLACK;
-            if !range.contains(&a) || !range.contains(&b) {
-                return None;
-            }
-            Some((t, n.normalize(), DVec2::new(a * u.length(), b * v.length())))
         }
     }
+    if d.z.abs() > PARALLEL_EPSILON {
+        for (z, nz) in [(0.0, -1.0), (height, 1.0)] {
+            let t = (z - oc.z) / d.z;
+            if t > t_min && t < limit {
+                let p = oc + d * t;
+                if p.x * p.x + p.y * p.y <= radius * radius {
+                    best = Some((t, DVec3::new(0.0, 0.0, nz), DVec2::new(p.x, p.y)));
+                    limit = t;
+                }
+            }
+        }
+    }
+    best
+}
+
+/// Parallelogram `origin + a u + b v`, a, b in [0, 1] (with a little slack at the edges).
+fn intersect_panel(origin: DVec3, u: DVec3, v: DVec3, o: DVec3, d: DVec3, t_min: f64, t_max: f64) -> Option<(f64, DVec3, DVec2)> {
+    let n = u.cross(v);
+    let denom = n.dot(d);
+    if denom.abs() < PARALLEL_EPSILON {
+        return None;
+    }
+    let t = n.dot(origin - o) / denom;
+    if t <= t_min || t >= t_max {
+        return None;
+    }
+    let p = o + d * t - origin;
+    let a = p.dot(u) / u.length_squared();
+    let b = p.dot(v) / v.length_squared();
+    let range = -PANEL_EDGE_SLACK..=1.0 + PANEL_EDGE_SLACK;
+    if !range.contains(&a) || !range.contains(&b) {
+        return None;
+    }
+    Some((t, n.normalize(), DVec2::new(a * u.length(), b * v.length())))
 }
 
 /// Renders `camera`'s view: colour from `samples x samples` rays per pixel, depth from the
