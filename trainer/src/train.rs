@@ -987,11 +987,21 @@ fn save_checkpoint(out: &Path, state: State) -> Result<State> {
 /// Saves the optimizer state with its tensors in name order. burn writes them in the order of
 /// a `HashMap`, which changes from process to process, so one state was saved as other bytes
 /// (BENCHMARKS.md, trainer, "Session 40"); in order, a checkpoint's sha256 shows it was remade.
+/// burn's order is written to a scratch file first and re-read lazily, one tensor at a time,
+/// so no second copy of the state is held in memory (1.6 GB for `large`).
 fn save_optimizer(optim: &ModuleOptimizer, file: &Path) -> Result<()> {
     let named = |e: &dyn std::fmt::Display| anyhow::anyhow!("{}: {e}", file.display());
-    let reader = burn_pack::Reader::from_bytes(optim.into_bytes().map_err(|e| named(&e))?).map_err(|e| named(&e))?;
+    let unsorted = file.with_extension("unsorted.bpk");
+    optim.save(&unsorted).map_err(|e| anyhow::anyhow!("{}: {e}", unsorted.display()))?;
+    write_in_name_order(&unsorted, file).map_err(|e| named(&e))?;
+    std::fs::remove_file(&unsorted).with_context(|| format!("removing {}", unsorted.display()))
+}
+
+/// Re-writes the burnpack file `from` as `to` with its tensors in name order.
+fn write_in_name_order(from: &Path, to: &Path) -> std::result::Result<(), burn_pack::Error> {
+    let reader = burn_pack::Reader::from_file(from)?;
     let (scalars, metadata) = (reader.scalars().clone(), reader.metadata().clone());
-    let mut tensors = reader.into_tensors().map_err(|e| named(&e))?;
+    let mut tensors = reader.into_tensors()?;
     tensors.sort_by(|a, b| a.name.cmp(&b.name));
     let mut writer = burn_pack::Writer::new(tensors);
     for (key, value) in &scalars {
@@ -1000,7 +1010,7 @@ fn save_optimizer(optim: &ModuleOptimizer, file: &Path) -> Result<()> {
     for (key, value) in &metadata {
         writer = writer.with_metadata(key, value);
     }
-    writer.write_to_file(file).map_err(|e| named(&e))
+    writer.write_to_file(to)
 }
 
 fn sync_dir(dir: &Path) {
