@@ -19,7 +19,7 @@
 
 use crate::constants::{ABS_MAX_RUN, WG_SIZE};
 use crate::gaussians::{sh_band_floats, Gaussians, SH_REST_BANDS};
-use crate::gpu::kernels::{shader, Binding, Kernel, KernelSpec, ShaderFeatures};
+use crate::gpu::kernels::{kernel_spec, Binding, Kernel, KernelSpec, ShaderFeatures};
 use crate::gpu::Rasterizer;
 use crate::gpu::uniforms::CameraUniform;
 use crate::gpu::{buffers, grid, GpuContext};
@@ -34,45 +34,15 @@ pub const POSE_PARTIAL_STRIDE: usize = 12;
 
 const CAMERA: Binding = U(std::mem::size_of::<CameraUniform>());
 
-pub const RASTERIZE_BWD: KernelSpec = KernelSpec {
-    file: "rasterize_bwd.wgsl",
-    source: shader!("rasterize_bwd.wgsl"),
-    entry: "rasterize_bwd",
-    bindings: &[CAMERA, R, R, R, R, R, R, R, R, W, R],
-};
+pub const RASTERIZE_BWD: KernelSpec = kernel_spec!("rasterize_bwd.wgsl", "rasterize_bwd", &[CAMERA, R, R, R, R, R, R, R, R, W, R]);
 /// [`RASTERIZE_BWD`]'s per-subgroup walk ([`crate::gpu::Rasterizer::Subgroup`]).
-pub const RASTERIZE_BWD_SUBGROUP: KernelSpec = KernelSpec {
-    file: "rasterize_bwd_subgroup.wgsl",
-    source: shader!("rasterize_bwd_subgroup.wgsl"),
-    entry: "rasterize_bwd",
-    bindings: RASTERIZE_BWD.bindings,
-};
+pub const RASTERIZE_BWD_SUBGROUP: KernelSpec = kernel_spec!("rasterize_bwd_subgroup.wgsl", "rasterize_bwd", RASTERIZE_BWD.bindings);
 /// The largest |value| of the loss gradient, as f32 bits (the fixed-point scale).
-pub const GRAD_ABS_MAX: KernelSpec = KernelSpec {
-    file: "grad_abs_max.wgsl",
-    source: shader!("grad_abs_max.wgsl"),
-    entry: "grad_abs_max",
-    bindings: &[R, W],
-};
+pub const GRAD_ABS_MAX: KernelSpec = kernel_spec!("grad_abs_max.wgsl", "grad_abs_max", &[R, W]);
 /// Fixed-point sums back to f32.
-pub const FIXED_TO_FLOAT: KernelSpec = KernelSpec {
-    file: "fixed_to_float.wgsl",
-    source: shader!("fixed_to_float.wgsl"),
-    entry: "fixed_to_float",
-    bindings: &[R, R, W],
-};
-pub const PROJECT_BWD: KernelSpec = KernelSpec {
-    file: "project_bwd.wgsl",
-    source: shader!("project_bwd.wgsl"),
-    entry: "project_bwd",
-    bindings: &[CAMERA, R, R, R, R, R, W, W, W, W, W],
-};
-pub const SH_BWD: KernelSpec = KernelSpec {
-    file: "sh_bwd.wgsl",
-    source: shader!("sh_bwd.wgsl"),
-    entry: "sh_bwd",
-    bindings: &[CAMERA, R, R, R, R, R, R, W, W, W, W, W],
-};
+pub const FIXED_TO_FLOAT: KernelSpec = kernel_spec!("fixed_to_float.wgsl", "fixed_to_float", &[R, R, W]);
+pub const PROJECT_BWD: KernelSpec = kernel_spec!("project_bwd.wgsl", "project_bwd", &[CAMERA, R, R, R, R, R, W, W, W, W, W]);
+pub const SH_BWD: KernelSpec = kernel_spec!("sh_bwd.wgsl", "sh_bwd", &[CAMERA, R, R, R, R, R, R, W, W, W, W, W]);
 /// The backward pass's kernels (registered in `gpu::kernels::REGISTRY`).
 pub const SPECS: &[&KernelSpec] = &[&RASTERIZE_BWD, &RASTERIZE_BWD_SUBGROUP, &GRAD_ABS_MAX, &FIXED_TO_FLOAT, &PROJECT_BWD, &SH_BWD];
 

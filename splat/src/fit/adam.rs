@@ -18,7 +18,7 @@ use bytemuck::{Pod, Zeroable};
 
 use crate::constants::WG_SIZE;
 use crate::gaussians::{join_rows, sh_band_floats, sh_rest_coeffs, split_rows, SH_REST_BANDS};
-use crate::gpu::kernels::{shader, Binding, Kernel, KernelSpec};
+use crate::gpu::kernels::{kernel_spec, Binding, Kernel, KernelSpec};
 use crate::gpu::{buffers, grid, GpuContext, GpuError};
 use crate::render::GpuScene;
 
@@ -57,19 +57,9 @@ pub struct ResetParams {
 use Binding::{Storage as R, StorageRw as W};
 
 /// One Adam step over a flat array.
-pub const ADAM: KernelSpec = KernelSpec {
-    file: "adam.wgsl",
-    source: shader!("adam.wgsl"),
-    entry: "adam",
-    bindings: &[Binding::Uniform(std::mem::size_of::<AdamParams>()), W, W, W, W],
-};
+pub const ADAM: KernelSpec = kernel_spec!("adam.wgsl", "adam", &[Binding::Uniform(std::mem::size_of::<AdamParams>()), W, W, W, W]);
 /// Zeroes the moments of selected Gaussians.
-pub const ADAM_RESET: KernelSpec = KernelSpec {
-    file: "adam_reset.wgsl",
-    source: shader!("adam_reset.wgsl"),
-    entry: "adam_reset",
-    bindings: &[Binding::Uniform(std::mem::size_of::<ResetParams>()), R, W, W],
-};
+pub const ADAM_RESET: KernelSpec = kernel_spec!("adam_reset.wgsl", "adam_reset", &[Binding::Uniform(std::mem::size_of::<ResetParams>()), R, W, W]);
 
 /// The optimizer's kernels, for [`crate::gpu::kernels::REGISTRY`].
 pub const SPECS: &[&KernelSpec] = &[&ADAM, &ADAM_RESET];

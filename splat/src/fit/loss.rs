@@ -30,7 +30,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use crate::constants::{LOSS_RUN, WG_SIZE};
-use crate::gpu::kernels::{shader, Binding, Kernel, KernelSpec};
+use crate::gpu::kernels::{kernel_spec, Binding, Kernel, KernelSpec};
 use crate::gpu::{buffers, grid, GpuContext, GpuError};
 
 /// SSIM window radius in pixels: an 11x11 window (INRIA 3DGS `ssim(window_size=11)`; Wang et
@@ -147,40 +147,15 @@ use Binding::{Storage as R, StorageRw as W};
 const PARAMS: Binding = Binding::Uniform(std::mem::size_of::<LossParams>());
 
 /// Horizontal blur of the SSIM moments.
-pub const LOSS_BLUR_H: KernelSpec = KernelSpec {
-    file: "loss_blur_h.wgsl",
-    source: shader!("loss_blur_h.wgsl"),
-    entry: "loss_blur_h",
-    bindings: &[PARAMS, R, R, W],
-};
+pub const LOSS_BLUR_H: KernelSpec = kernel_spec!("loss_blur_h.wgsl", "loss_blur_h", &[PARAMS, R, R, W]);
 /// Vertical blur, SSIM map, partials, per-workgroup sums.
-pub const LOSS_SSIM: KernelSpec = KernelSpec {
-    file: "loss_ssim.wgsl",
-    source: shader!("loss_ssim.wgsl"),
-    entry: "loss_ssim",
-    bindings: &[PARAMS, R, R, R, R, W, W],
-};
+pub const LOSS_SSIM: KernelSpec = kernel_spec!("loss_ssim.wgsl", "loss_ssim", &[PARAMS, R, R, R, R, W, W]);
 /// Reduction of the per-workgroup sums into the loss terms.
-pub const LOSS_REDUCE: KernelSpec = KernelSpec {
-    file: "loss_reduce.wgsl",
-    source: shader!("loss_reduce.wgsl"),
-    entry: "loss_reduce",
-    bindings: &[PARAMS, R, W],
-};
+pub const LOSS_REDUCE: KernelSpec = kernel_spec!("loss_reduce.wgsl", "loss_reduce", &[PARAMS, R, W]);
 /// Horizontal blur of the SSIM partials.
-pub const LOSS_GRAD_BLUR_H: KernelSpec = KernelSpec {
-    file: "loss_grad_blur_h.wgsl",
-    source: shader!("loss_grad_blur_h.wgsl"),
-    entry: "loss_grad_blur_h",
-    bindings: &[PARAMS, R, W],
-};
+pub const LOSS_GRAD_BLUR_H: KernelSpec = kernel_spec!("loss_grad_blur_h.wgsl", "loss_grad_blur_h", &[PARAMS, R, W]);
 /// Vertical blur of the partials and the gradient in the planar image layout.
-pub const LOSS_GRAD: KernelSpec = KernelSpec {
-    file: "loss_grad.wgsl",
-    source: shader!("loss_grad.wgsl"),
-    entry: "loss_grad",
-    bindings: &[PARAMS, R, R, R, R, R, W],
-};
+pub const LOSS_GRAD: KernelSpec = kernel_spec!("loss_grad.wgsl", "loss_grad", &[PARAMS, R, R, R, R, R, W]);
 
 /// The loss kernels, for [`crate::gpu::kernels::REGISTRY`].
 pub const SPECS: &[&KernelSpec] = &[&LOSS_BLUR_H, &LOSS_SSIM, &LOSS_REDUCE, &LOSS_GRAD_BLUR_H, &LOSS_GRAD];

@@ -36,7 +36,7 @@ use rand_pcg::Pcg64;
 
 use crate::constants::WG_SIZE;
 use crate::gaussians::{sigmoid, Gaussians};
-use crate::gpu::kernels::{shader, Binding, Kernel, KernelSpec};
+use crate::gpu::kernels::{kernel_spec, Binding, Kernel, KernelSpec};
 use crate::gpu::{buffers, run_pass, GpuContext};
 use crate::render::GpuScene;
 
@@ -515,20 +515,10 @@ use Binding::{Storage as R, StorageRw as W, Uniform as U};
 
 /// Position noise: params, means `[n][3]` (rw), log_scales `[n][3]`, quats `[n][4]`,
 /// opacity_logits `[n]`.
-pub const MCMC_NOISE: KernelSpec = KernelSpec {
-    file: "mcmc_noise.wgsl",
-    source: shader!("mcmc_noise.wgsl"),
-    entry: "mcmc_noise",
-    bindings: &[U(std::mem::size_of::<NoiseParams>()), W, R, R, R],
-};
+pub const MCMC_NOISE: KernelSpec = kernel_spec!("mcmc_noise.wgsl", "mcmc_noise", &[U(std::mem::size_of::<NoiseParams>()), W, R, R, R]);
 /// Regulariser gradients: params, opacity_logits `[n]`, log_scales `[n][3]`,
 /// grad_opacity_logits `[n]` (rw), grad_log_scales `[n][3]` (rw).
-pub const MCMC_REG_GRAD: KernelSpec = KernelSpec {
-    file: "mcmc_reg_grad.wgsl",
-    source: shader!("mcmc_reg_grad.wgsl"),
-    entry: "mcmc_reg_grad",
-    bindings: &[U(std::mem::size_of::<RegParams>()), R, R, W, W],
-};
+pub const MCMC_REG_GRAD: KernelSpec = kernel_spec!("mcmc_reg_grad.wgsl", "mcmc_reg_grad", &[U(std::mem::size_of::<RegParams>()), R, R, W, W]);
 
 /// This module's kernels, for `splat::gpu::kernels::REGISTRY`.
 pub const SPECS: &[&KernelSpec] = &[&MCMC_NOISE, &MCMC_REG_GRAD];

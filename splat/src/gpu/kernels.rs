@@ -39,6 +39,15 @@ macro_rules! shader {
 }
 pub(crate) use shader;
 
+/// A [`KernelSpec`] for the entry point `entry` of the file `file` in `shaders/` (the file
+/// named once, for both its name and its embedded text).
+macro_rules! kernel_spec {
+    ($file:literal, $entry:literal, $bindings:expr) => {
+        $crate::gpu::kernels::KernelSpec { file: $file, source: $crate::gpu::kernels::shader!($file), entry: $entry, bindings: $bindings }
+    };
+}
+pub(crate) use kernel_spec;
+
 /// Declarations shared by every kernel.
 pub const COMMON: &str = shader!("common.wgsl");
 
@@ -59,107 +68,32 @@ const LENGTH: Binding = U(std::mem::size_of::<LengthParams>());
 const ISECT: Binding = U(std::mem::size_of::<IsectParams>());
 const SORT: Binding = U(std::mem::size_of::<SortParams>());
 
-pub const PROJECT: KernelSpec = KernelSpec {
-    file: "project.wgsl",
-    source: shader!("project.wgsl"),
-    entry: "project",
-    bindings: &[CAMERA, R, R, R, R, W, W, W],
-};
-pub const SH_TO_COLOR: KernelSpec = KernelSpec {
-    file: "sh.wgsl",
-    source: shader!("sh.wgsl"),
-    entry: "sh_to_color",
-    bindings: &[CAMERA, R, R, R, R, R, W],
-};
-pub const TILE_COUNT: KernelSpec = KernelSpec {
-    file: "tile_count.wgsl",
-    source: shader!("tile_count.wgsl"),
-    entry: "tile_count",
-    bindings: &[CAMERA, R, R, W],
-};
+pub const PROJECT: KernelSpec = kernel_spec!("project.wgsl", "project", &[CAMERA, R, R, R, R, W, W, W]);
+pub const SH_TO_COLOR: KernelSpec = kernel_spec!("sh.wgsl", "sh_to_color", &[CAMERA, R, R, R, R, R, W]);
+pub const TILE_COUNT: KernelSpec = kernel_spec!("tile_count.wgsl", "tile_count", &[CAMERA, R, R, W]);
 const SCAN_BINDINGS: &[Binding] = &[LENGTH, W, W];
-pub const SCAN_BLOCKS: KernelSpec = KernelSpec {
-    file: "prefix_sum.wgsl",
-    source: shader!("prefix_sum.wgsl"),
-    entry: "scan_blocks",
-    bindings: SCAN_BINDINGS,
-};
-pub const ADD_BLOCK_OFFSETS: KernelSpec = KernelSpec {
-    file: "prefix_sum.wgsl",
-    source: shader!("prefix_sum.wgsl"),
-    entry: "add_block_offsets",
-    bindings: SCAN_BINDINGS,
-};
-pub const ISECT_ARGS: KernelSpec = KernelSpec {
-    file: "isect_args.wgsl",
-    source: shader!("isect_args.wgsl"),
-    entry: "isect_args",
-    bindings: &[ISECT, R, W, W],
-};
-pub const TILE_KEYS: KernelSpec = KernelSpec {
-    file: "tile_keys.wgsl",
-    source: shader!("tile_keys.wgsl"),
-    entry: "tile_keys",
-    bindings: &[CAMERA, ISECT, R, R, R, W, W],
-};
+pub const SCAN_BLOCKS: KernelSpec = kernel_spec!("prefix_sum.wgsl", "scan_blocks", SCAN_BINDINGS);
+pub const ADD_BLOCK_OFFSETS: KernelSpec = kernel_spec!("prefix_sum.wgsl", "add_block_offsets", SCAN_BINDINGS);
+pub const ISECT_ARGS: KernelSpec = kernel_spec!("isect_args.wgsl", "isect_args", &[ISECT, R, W, W]);
+pub const TILE_KEYS: KernelSpec = kernel_spec!("tile_keys.wgsl", "tile_keys", &[CAMERA, ISECT, R, R, R, W, W]);
 const SORT_BINDINGS: &[Binding] = &[SORT, R, R, R, W, W, W, W];
-pub const SORT_HISTOGRAM: KernelSpec = KernelSpec {
-    file: "radix_sort.wgsl",
-    source: shader!("radix_sort.wgsl"),
-    entry: "sort_histogram",
-    bindings: SORT_BINDINGS,
-};
-pub const SORT_SCATTER: KernelSpec = KernelSpec {
-    file: "radix_sort.wgsl",
-    source: shader!("radix_sort.wgsl"),
-    entry: "sort_scatter",
-    bindings: SORT_BINDINGS,
-};
-pub const TILE_RANGES: KernelSpec = KernelSpec {
-    file: "tile_ranges.wgsl",
-    source: shader!("tile_ranges.wgsl"),
-    entry: "tile_ranges",
-    bindings: &[R, R, W],
-};
-pub const RASTERIZE: KernelSpec = KernelSpec {
-    file: "rasterize.wgsl",
-    source: shader!("rasterize.wgsl"),
-    entry: "rasterize",
-    bindings: &[CAMERA, R, R, R, R, W, W, W],
-};
+pub const SORT_HISTOGRAM: KernelSpec = kernel_spec!("radix_sort.wgsl", "sort_histogram", SORT_BINDINGS);
+pub const SORT_SCATTER: KernelSpec = kernel_spec!("radix_sort.wgsl", "sort_scatter", SORT_BINDINGS);
+pub const TILE_RANGES: KernelSpec = kernel_spec!("tile_ranges.wgsl", "tile_ranges", &[R, R, W]);
+pub const RASTERIZE: KernelSpec = kernel_spec!("rasterize.wgsl", "rasterize", &[CAMERA, R, R, R, R, W, W, W]);
 
 /// [`RASTERIZE`]'s per-subgroup walk ([`crate::gpu::Rasterizer::Subgroup`]).
-pub const RASTERIZE_SUBGROUP: KernelSpec = KernelSpec {
-    file: "rasterize_subgroup.wgsl",
-    source: shader!("rasterize_subgroup.wgsl"),
-    entry: "rasterize",
-    bindings: RASTERIZE.bindings,
-};
+pub const RASTERIZE_SUBGROUP: KernelSpec = kernel_spec!("rasterize_subgroup.wgsl", "rasterize", RASTERIZE.bindings);
 
 /// Arithmetic-peak probe used by `splat bench` (not part of rendering).
-pub const BENCH_FMA: KernelSpec = KernelSpec {
-    file: "bench_fma.wgsl",
-    source: shader!("bench_fma.wgsl"),
-    entry: "bench_fma",
-    bindings: &[W],
-};
+pub const BENCH_FMA: KernelSpec = kernel_spec!("bench_fma.wgsl", "bench_fma", &[W]);
 /// Storage-access probe used by `splat bench` (not part of rendering).
-pub const BENCH_COPY: KernelSpec = KernelSpec {
-    file: "bench_copy.wgsl",
-    source: shader!("bench_copy.wgsl"),
-    entry: "bench_copy",
-    bindings: &[R, W],
-};
+pub const BENCH_COPY: KernelSpec = kernel_spec!("bench_copy.wgsl", "bench_copy", &[R, W]);
 /// Iterations and independent vec4 chains per thread of `bench_fma.wgsl`.
 pub const BENCH_FMA_ITERS: u64 = 1024;
 pub const BENCH_FMA_CHAINS: u64 = 4;
 
-pub const SCATTER_ADD: KernelSpec = KernelSpec {
-    file: "scatter_add.wgsl",
-    source: shader!("scatter_add.wgsl"),
-    entry: "scatter_add",
-    bindings: &[LENGTH, R, R, W],
-};
+pub const SCATTER_ADD: KernelSpec = kernel_spec!("scatter_add.wgsl", "scatter_add", &[LENGTH, R, R, W]);
 
 /// Every kernel of every stage, for validation: the forward rasterizer's here, the fitting
 /// stages' beside their launch code. A new stage adds its list here.
