@@ -81,8 +81,8 @@ impl Manifest {
     }
 
     /// The set's content in one sha256: over each listed shard's file name (which names its
-    /// domain) and sha256, in plan order. The same shards copied to another folder give the same digest,
-    /// one re-rendered shard another; no file is read.
+    /// domain) and sha256, in plan order. The same shards copied to another folder give the
+    /// same digest, one re-rendered shard another; no file is read.
     pub fn content_digest(&self) -> String {
         use sha2::Digest;
         let mut h = sha2::Sha256::new();
