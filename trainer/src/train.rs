@@ -391,9 +391,10 @@ fn path_run_key(args: &FitArgs) -> Result<String> {
     Ok(format!("{}|{}", args.shards.display(), settings_key(args)?))
 }
 
-/// Whether a checkpoint keyed `stored` belongs to this run (by either key).
-fn same_run(stored: &str, args: &FitArgs) -> Result<bool> {
-    Ok(stored == run_key(args)? || stored == path_run_key(args)?)
+/// Whether a checkpoint keyed `stored` belongs to the run of `args`, whose [`run_key`] is
+/// `key` (by either key).
+fn same_run(stored: &str, key: &str, args: &FitArgs) -> Result<bool> {
+    Ok(stored == key || stored == path_run_key(args)?)
 }
 
 /// Every setting of [`run_key`] but the shards.
@@ -448,7 +449,7 @@ fn settings_key(args: &FitArgs) -> Result<String> {
 pub fn is_finished(args: &FitArgs) -> Result<bool> {
     let Some(dir) = checkpoint_dir(&args.out)? else { return Ok(false) };
     let Ok(meta) = read_meta(&dir) else { return Ok(false) };
-    Ok(meta.epochs_done >= args.epochs && same_run(&meta.run_key, args)?)
+    Ok(meta.epochs_done >= args.epochs && same_run(&meta.run_key, &run_key(args)?, args)?)
 }
 
 fn load_sets(args: &FitArgs) -> Result<(Set, Option<Set>, SceneNorm)> {
@@ -493,7 +494,7 @@ fn resume_or_init(args: &FitArgs, net_config: &NetConfig, norm: SceneNorm, devic
         let Some(meta) = read_meta_of_this_version(&dir)? else {
             return fresh_state(args, net_config, norm, key, device);
         };
-        if same_run(&meta.run_key, args)? && meta.net == *net_config {
+        if same_run(&meta.run_key, &key, args)? && meta.net == *net_config {
             let net = load_model(&dir, &meta.net, device)?;
             let optim = optimizer(args).load(dir.join(OPTIM_FILE)).map_err(|e| anyhow::anyhow!("{}: {e}", dir.join(OPTIM_FILE).display()))?;
             let ema = match meta.ema_decay {
@@ -1174,17 +1175,18 @@ mod tests {
         assert_eq!(ka, kb);
         // The digest by an independent path: sha256sum over the same lines.
         let lines = "real-000000.tar 00\nreal-000001.tar 11\n";
-        if let Ok(out) = std::process::Command::new("sh").arg("-c").arg(format!("printf '{lines}' | sha256sum")).output() {
-            let digest = String::from_utf8_lossy(&out.stdout).split_whitespace().next().unwrap_or_default().to_string();
-            assert!(ka.starts_with(&format!("shards {digest}|")), "{ka} vs {digest}");
-        }
+        let out = std::process::Command::new("sh").arg("-c").arg(format!("printf '{lines}' | sha256sum")).output().expect("sh runs");
+        let digest = String::from_utf8_lossy(&out.stdout).split_whitespace().next().unwrap_or_default().to_string();
+        assert_eq!(digest.len(), 64, "sha256sum printed {:?}", String::from_utf8_lossy(&out.stdout));
+        assert!(ka.starts_with(&format!("shards {digest}|")), "{ka} vs {digest}");
         synth::shard::manifest::write_manifest(&b, &manifest_with(&["00", "12"])).unwrap();
         assert_ne!(run_key(&args(&b)).unwrap(), ka);
         // A checkpoint of the path key resumes from its path only.
         let legacy = format!("{}|{}", a.display(), settings_key(&args(&a)).unwrap());
-        assert!(same_run(&legacy, &args(&a)).unwrap());
-        assert!(!same_run(&legacy, &args(&b)).unwrap());
-        assert!(same_run(&ka, &args(&a)).unwrap());
+        let kb = run_key(&args(&b)).unwrap();
+        assert!(same_run(&legacy, &ka, &args(&a)).unwrap());
+        assert!(!same_run(&legacy, &kb, &args(&b)).unwrap());
+        assert!(same_run(&ka, &ka, &args(&a)).unwrap());
         let err = run_key(&args(&root.join("none"))).unwrap_err();
         assert!(format!("{err:#}").contains("none"), "{err:#}");
         std::fs::remove_dir_all(&root).unwrap();
