@@ -238,8 +238,7 @@ fn read_header_text<R: BufRead>(r: &mut R, name: &str) -> Result<Vec<u8>, PlyErr
     let io_err = |source| PlyError::Io { path: name.into(), cause: source };
     let mut text = Vec::new();
     let mut line = Vec::new();
-    let mut elements: Vec<String> = Vec::new();
-    let mut properties: Vec<String> = Vec::new();
+    let mut names = HeaderNames::default();
     for line_no in 1.. {
         line.clear();
         // The magic line is short: do not read far into a file that is not a PLY.
@@ -247,17 +246,7 @@ fn read_header_text<R: BufRead>(r: &mut R, name: &str) -> Result<Vec<u8>, PlyErr
         let n = r.by_ref().take(limit).read_until(b'\n', &mut line).map_err(io_err)?;
         let trimmed = line.trim_ascii();
         if line_no == 1 {
-            if n == 0 {
-                return Err(PlyError::NotPly { path: name.into(), detail: "the file is empty".into() });
-            }
-            if trimmed != b"ply" {
-                let shown: String =
-                    String::from_utf8_lossy(&line[..line.len().min(16)]).escape_debug().collect();
-                return Err(PlyError::NotPly {
-                    path: name.into(),
-                    detail: format!("it starts with \"{shown}\", not the line \"ply\""),
-                });
-            }
+            check_magic_line(&line, name)?;
         }
         if n == 0 || (line.last() != Some(&b'\n') && trimmed != b"end_header") {
             return Err(header_err(if text.len() + n >= MAX_HEADER_BYTES {
@@ -267,50 +256,84 @@ fn read_header_text<R: BufRead>(r: &mut R, name: &str) -> Result<Vec<u8>, PlyErr
             }));
         }
         text.extend_from_slice(&line);
+        if names.check_line(line_no, trimmed).map_err(header_err)? == HeaderLine::End {
+            return Ok(text);
+        }
+    }
+    unreachable!("the line loop only ends by returning")
+}
+
+/// The first line of a PLY file (as read, newline included) must be `ply`.
+fn check_magic_line(line: &[u8], name: &str) -> Result<(), PlyError> {
+    if line.is_empty() {
+        return Err(PlyError::NotPly { path: name.into(), detail: "the file is empty".into() });
+    }
+    if line.trim_ascii() != b"ply" {
+        let shown: String = String::from_utf8_lossy(&line[..line.len().min(16)]).escape_debug().collect();
+        return Err(PlyError::NotPly { path: name.into(), detail: format!("it starts with \"{shown}\", not the line \"ply\"") });
+    }
+    Ok(())
+}
+
+#[derive(PartialEq)]
+enum HeaderLine {
+    More,
+    End,
+}
+
+/// The element names of a header so far and the property names of its last element: a name
+/// declared twice is refused.
+#[derive(Default)]
+struct HeaderNames {
+    elements: Vec<String>,
+    properties: Vec<String>,
+}
+
+impl HeaderNames {
+    /// Checks one trimmed header line (number `line_no`); the error is the detail of a
+    /// [`PlyError::Header`].
+    fn check_line(&mut self, line_no: usize, trimmed: &[u8]) -> Result<HeaderLine, String> {
         if !trimmed.is_ascii() {
-            return Err(header_err(format!("line {line_no} holds non-ASCII bytes")));
+            return Err(format!("line {line_no} holds non-ASCII bytes"));
         }
         let s = std::str::from_utf8(trimmed).expect("ASCII");
         let tokens: Vec<&str> = s.split_ascii_whitespace().collect();
+        // An all-digit token (a count, a version part) must fit a u64.
         let numeric_ok = |t: &str| !t.bytes().all(|b| b.is_ascii_digit()) || t.parse::<u64>().is_ok();
         match tokens.first().copied() {
-            Some("end_header") => return Ok(text),
+            Some("end_header") => return Ok(HeaderLine::End),
             Some("format") => {
                 if let Some(v) = tokens.get(2) {
                     if !v.split('.').all(numeric_ok) {
-                        return Err(header_err(format!("line {line_no}: bad version `{v}`")));
+                        return Err(format!("line {line_no}: bad version `{v}`"));
                     }
                 }
             }
             Some("element") => {
                 if let Some(count) = tokens.get(2) {
                     if !numeric_ok(count) {
-                        return Err(header_err(format!(
-                            "line {line_no}: element count `{count}` is too large"
-                        )));
+                        return Err(format!("line {line_no}: element count `{count}` is too large"));
                     }
                 }
                 let el = tokens.get(1).copied().unwrap_or_default().to_string();
-                if elements.contains(&el) {
-                    return Err(header_err(format!("line {line_no}: element `{el}` is declared twice")));
+                if self.elements.contains(&el) {
+                    return Err(format!("line {line_no}: element `{el}` is declared twice"));
                 }
-                elements.push(el);
-                properties.clear();
+                self.elements.push(el);
+                self.properties.clear();
             }
             Some("property") => {
                 let prop = tokens.last().copied().unwrap_or_default().to_string();
-                if properties.contains(&prop) {
-                    let el = elements.last().map(String::as_str).unwrap_or("?");
-                    return Err(header_err(format!(
-                        "line {line_no}: property `{prop}` of `{el}` is declared twice"
-                    )));
+                if self.properties.contains(&prop) {
+                    let el = self.elements.last().map(String::as_str).unwrap_or("?");
+                    return Err(format!("line {line_no}: property `{prop}` of `{el}` is declared twice"));
                 }
-                properties.push(prop);
+                self.properties.push(prop);
             }
             _ => {}
         }
+        Ok(HeaderLine::More)
     }
-    unreachable!("the line loop only ends by returning")
 }
 
 /// Reads up to `buf.len()` bytes; returns how many were read (less only at end of input).

@@ -277,77 +277,86 @@ pub fn read_nvm(path: &Path) -> Result<Nvm, DatasetError> {
     }
     let mut content = lines.filter(|(_, l)| !l.is_empty());
     let total_lines = text.lines().count();
-    let count = |item: Option<(usize, &str)>, what: &str| -> Result<usize, DatasetError> {
-        let Some((n, l)) = item else { return Ok(0) };
-        let c: usize = l
-            .parse()
-            .map_err(|_| DatasetError::line(path, n, format!("expected the number of {what}, found `{l}`")))?;
-        if c > total_lines {
-            return Err(DatasetError::line(
-                path,
-                n,
-                format!("claims {c} {what}, but the file has only {total_lines} lines"),
-            ));
-        }
-        Ok(c)
-    };
-    let n_cams = count(content.next(), "cameras")?;
+    let n_cams = nvm_count(path, content.next(), "cameras", total_lines)?;
     let mut nvm = Nvm { cameras: Vec::with_capacity(n_cams), ..Default::default() };
     for _ in 0..n_cams {
         let (n, l) =
             content.next().ok_or_else(|| DatasetError::file(path, format!("ends before its {n_cams} cameras")))?;
-        let t: Vec<&str> = l.split_whitespace().collect();
-        if t.len() < NVM_CAMERA_FIELDS - 1 {
-            return Err(DatasetError::line(
-                path,
-                n,
-                format!("expected `<file> <focal> <qw qx qy qz> <cx cy cz> <radial> 0`, found {} fields", t.len()),
-            ));
-        }
-        let num = |k: usize| -> Result<f64, DatasetError> {
-            t[k].parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| {
-                DatasetError::line(path, n, format!("field {} `{}` is not a finite number", k + 1, t[k]))
-            })
-        };
-        let focal = num(1)?;
-        if focal <= 0.0 {
-            return Err(DatasetError::line(path, n, format!("focal length {focal} of {} must be positive", t[0])));
-        }
-        let camera = NvmCamera {
-            name: t[0].to_string(),
-            focal,
-            q_wxyz: [num(2)?, num(3)?, num(4)?, num(5)?],
-            centre: DVec3::new(num(6)?, num(7)?, num(8)?),
-        };
+        let camera = parse_nvm_camera(path, n, l)?;
         nvm.by_stem.insert(stem_key(&camera.name), nvm.cameras.len());
         nvm.cameras.push(camera);
     }
-    let n_points = count(content.next(), "points")?;
+    let n_points = nvm_count(path, content.next(), "points", total_lines)?;
     nvm.points.reserve(n_points);
     for _ in 0..n_points {
         let (n, l) =
             content.next().ok_or_else(|| DatasetError::file(path, format!("ends before its {n_points} points")))?;
-        let t: Vec<&str> = l.split_whitespace().collect();
-        if t.len() < NVM_POINT_FIELDS {
-            return Err(DatasetError::line(
-                path,
-                n,
-                format!("expected `X Y Z R G B <measurements> ...`, found {} fields", t.len()),
-            ));
-        }
-        let mut xyz = [0.0; 3];
-        for k in 0..3 {
-            xyz[k] = t[k].parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| {
-                DatasetError::line(path, n, format!("point coordinate `{}` is not a finite number", t[k]))
-            })?;
-        }
-        let mut color = [0u8; 3];
-        for k in 0..3 {
-            color[k] = t[3 + k]
-                .parse::<u8>()
-                .map_err(|_| DatasetError::line(path, n, format!("point colour `{}` is not 0..=255", t[3 + k])))?;
-        }
-        nvm.points.push(ScenePoint { position: DVec3::from_array(xyz), color });
+        nvm.points.push(parse_nvm_point(path, n, l)?);
     }
     Ok(nvm)
+}
+
+/// A section's count line (`(line number, text)`; none: the file ends, 0 items). A count
+/// beyond the file's line count is refused before anything is reserved for it.
+fn nvm_count(path: &Path, item: Option<(usize, &str)>, what: &str, total_lines: usize) -> Result<usize, DatasetError> {
+    let Some((n, l)) = item else { return Ok(0) };
+    let c: usize =
+        l.parse().map_err(|_| DatasetError::line(path, n, format!("expected the number of {what}, found `{l}`")))?;
+    if c > total_lines {
+        return Err(DatasetError::line(path, n, format!("claims {c} {what}, but the file has only {total_lines} lines")));
+    }
+    Ok(c)
+}
+
+/// One camera line, `<file> <focal> <qw qx qy qz> <cx cy cz> <radial> 0` (line `n` of `path`).
+fn parse_nvm_camera(path: &Path, n: usize, line: &str) -> Result<NvmCamera, DatasetError> {
+    let t: Vec<&str> = line.split_whitespace().collect();
+    if t.len() < NVM_CAMERA_FIELDS - 1 {
+        return Err(DatasetError::line(
+            path,
+            n,
+            format!("expected `<file> <focal> <qw qx qy qz> <cx cy cz> <radial> 0`, found {} fields", t.len()),
+        ));
+    }
+    let num = |k: usize| -> Result<f64, DatasetError> {
+        t[k].parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| DatasetError::line(path, n, format!("field {} `{}` is not a finite number", k + 1, t[k])))
+    };
+    let focal = num(1)?;
+    if focal <= 0.0 {
+        return Err(DatasetError::line(path, n, format!("focal length {focal} of {} must be positive", t[0])));
+    }
+    Ok(NvmCamera {
+        name: t[0].to_string(),
+        focal,
+        q_wxyz: [num(2)?, num(3)?, num(4)?, num(5)?],
+        centre: DVec3::new(num(6)?, num(7)?, num(8)?),
+    })
+}
+
+/// One point line, `X Y Z R G B <measurements> ...` (line `n` of `path`).
+fn parse_nvm_point(path: &Path, n: usize, line: &str) -> Result<ScenePoint, DatasetError> {
+    let t: Vec<&str> = line.split_whitespace().collect();
+    if t.len() < NVM_POINT_FIELDS {
+        return Err(DatasetError::line(
+            path,
+            n,
+            format!("expected `X Y Z R G B <measurements> ...`, found {} fields", t.len()),
+        ));
+    }
+    let mut xyz = [0.0; 3];
+    for k in 0..3 {
+        xyz[k] = t[k].parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| {
+            DatasetError::line(path, n, format!("point coordinate `{}` is not a finite number", t[k]))
+        })?;
+    }
+    let mut color = [0u8; 3];
+    for k in 0..3 {
+        color[k] = t[3 + k]
+            .parse::<u8>()
+            .map_err(|_| DatasetError::line(path, n, format!("point colour `{}` is not 0..=255", t[3 + k])))?;
+    }
+    Ok(ScenePoint { position: DVec3::from_array(xyz), color })
 }
