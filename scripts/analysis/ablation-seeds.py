@@ -1,0 +1,79 @@
+"""Each ablation row against GRLoc over its seeds (stdlib only).
+
+Reads the ablation.json that `trainer ablate --seeds ...` writes and prints, per row: its
+seeds, the mean median error (translation cm, rotation deg) and sd, the difference of its mean
+from GRLoc's, how many of the seeds both rows share the row beats GRLoc at (same seed: same
+data order and initialisation stream), and a two-sided exact permutation p-value of the
+difference of means (every split of the pooled seed medians into two groups of the rows'
+sizes; unpaired, so it asks only whether the seed medians of the two rows could be one
+population).
+
+The smallest p a permutation test can give is 2 / C(m + n, m): 0.10 for 3 seeds against 3,
+0.029 for 4 against 4, 0.008 for 5 against 5; below 4 seeds a row no test can separate at 5 %.
+
+    python3 scripts/analysis/ablation-seeds.py [ablation.json] [--markdown OUT.md]"""
+import itertools, json, math, statistics as st, sys
+
+BASE = "GRLoc"
+
+
+def perm_p(a, b):
+    """Two-sided exact permutation p of |mean(a) - mean(b)| (a float tolerance counts ties)."""
+    pooled = a + b
+    observed = abs(st.mean(a) - st.mean(b))
+    hits = total = 0
+    for idx in itertools.combinations(range(len(pooled)), len(a)):
+        chosen = set(idx)
+        x = [pooled[i] for i in idx]
+        y = [pooled[i] for i in range(len(pooled)) if i not in chosen]
+        total += 1
+        hits += abs(st.mean(x) - st.mean(y)) >= observed - 1e-9
+    return hits / total
+
+
+def rows_by_label(path):
+    rows = {}
+    for r in json.load(open(path))["rows"]:
+        rows.setdefault(r["label"], {})[r["seed"]] = (r["median_t_cm"], r["median_r_deg"])
+    return rows
+
+
+def table(rows):
+    base = rows[BASE]
+    out = ["| row | seeds | mean cm (sd) | mean deg (sd) | - GRLoc cm / deg | beats GRLoc cm / deg (shared seeds) | perm p cm / deg | min p |",
+           "|---|---|---|---|---|---|---|---|"]
+    order = sorted(rows, key=lambda k: (k != BASE, st.mean(v[0] for v in rows[k].values())))
+    for label in order:
+        seeds = rows[label]
+        t = [v[0] for v in seeds.values()]
+        r = [v[1] for v in seeds.values()]
+        sd = lambda xs: f"{st.stdev(xs):.2f}" if len(xs) > 1 else "-"
+        line = f"| {label} | {','.join(map(str, sorted(seeds)))} | {st.mean(t):.2f} ({sd(t)}) | {st.mean(r):.2f} ({sd(r)}) |"
+        if label == BASE:
+            out.append(line + " | | | |")
+            continue
+        bt = [v[0] for v in base.values()]
+        br = [v[1] for v in base.values()]
+        shared = sorted(set(seeds) & set(base))
+        wins_t = sum(seeds[s][0] < base[s][0] for s in shared)
+        wins_r = sum(seeds[s][1] < base[s][1] for s in shared)
+        min_p = 2 / math.comb(len(t) + len(bt), len(t))
+        line += (f" {st.mean(t) - st.mean(bt):+.2f} / {st.mean(r) - st.mean(br):+.2f} |"
+                 f" {wins_t} / {wins_r} of {len(shared)} |"
+                 f" {perm_p(t, bt):.2f} / {perm_p(r, br):.2f} | {min(min_p, 1):.3f} |")
+        out.append(line)
+    return "\n".join(out)
+
+
+def main(argv):
+    args = [a for a in argv if not a.startswith("--")]
+    path = args[0] if args else "runs/nowb-b/ablate/ablation.json"
+    text = table(rows_by_label(path))
+    print(text)
+    if "--markdown" in argv:
+        out = argv[argv.index("--markdown") + 1]
+        open(out, "w").write(text + "\n")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
