@@ -452,12 +452,23 @@ impl<'a, R: Rng> Builder<'a, R> {
         self.material(name, Pattern::Mosaic { palette, cell, seed })
     }
 
+    /// The room, stage by stage. Each stage draws from the one random stream, so their order
+    /// is part of the scene: reordering them changes every scene made from a seed.
     fn build(mut self) -> Scene {
-        let room = self.scene.room;
-        let (lo, hi) = (room.min, room.max);
-        let size = room.size();
+        self.floor();
+        self.ceiling();
+        self.walls();
+        self.rug();
+        self.table();
+        self.corner_columns();
+        self.lights();
+        self.scene
+    }
 
-        // Floor, ceiling, four walls.
+    /// Planks or tiles, one coin flip.
+    fn floor(&mut self) {
+        let room = self.scene.room;
+        let size = room.size();
         let floor = if self.rng.random() {
             let a = self.colour(PLANK_LIGHT);
             let b = self.colour(PLANK_DARK);
@@ -479,7 +490,12 @@ impl<'a, R: Rng> Builder<'a, R> {
                 },
             )
         };
-        self.add("floor", Shape::Panel { origin: lo, u: DVec3::X * size.x, v: DVec3::Y * size.y }, floor);
+        self.add("floor", Shape::Panel { origin: room.min, u: DVec3::X * size.x, v: DVec3::Y * size.y }, floor);
+    }
+
+    fn ceiling(&mut self) {
+        let (lo, hi) = (self.scene.room.min, self.scene.room.max);
+        let size = self.scene.room.size();
         let ceiling_seed = self.seed();
         let ceiling = self.material(
             "ceiling",
@@ -496,7 +512,13 @@ impl<'a, R: Rng> Builder<'a, R> {
             Shape::Panel { origin: DVec3::new(lo.x, lo.y, hi.z), u: DVec3::X * size.x, v: DVec3::Y * size.y },
             ceiling,
         );
-        // Walls: (name, origin, horizontal edge, inward normal).
+    }
+
+    /// Four walls, noise but for striped wallpaper on the north one, each with its decor.
+    fn walls(&mut self) {
+        let (lo, hi) = (self.scene.room.min, self.scene.room.max);
+        let size = self.scene.room.size();
+        // (name, origin, horizontal edge, inward normal).
         let walls = [
             ("wall_south", DVec3::new(lo.x, lo.y, 0.0), DVec3::X * size.x, DVec3::Y),
             ("wall_north", DVec3::new(hi.x, hi.y, 0.0), -DVec3::X * size.x, -DVec3::Y),
@@ -516,8 +538,10 @@ impl<'a, R: Rng> Builder<'a, R> {
             self.add(*name, Shape::Panel { origin: *origin, u: *along, v: DVec3::Z * size.z }, m);
             self.wall_decor(name, *origin, *along, *inward, size.z);
         }
+    }
 
-        // Rug under the table.
+    /// A rug under the table, centred on the origin.
+    fn rug(&mut self) {
         let rug = self.poster_material("rug");
         let rug_half = DVec2::new(self.uniform(RUG_HALF_X), self.uniform(RUG_HALF_Y));
         self.add(
@@ -529,9 +553,11 @@ impl<'a, R: Rng> Builder<'a, R> {
             },
             rug,
         );
-        self.table();
-        self.corner_columns();
+    }
 
+    /// Point lights near the ceiling, the first the brightest.
+    fn lights(&mut self) {
+        let (lo, hi) = (self.scene.room.min, self.scene.room.max);
         for k in 0..LIGHTS {
             let p = DVec3::new(
                 self.rng.random_range(lo.x * LIGHT_SPREAD..hi.x * LIGHT_SPREAD),
@@ -541,7 +567,6 @@ impl<'a, R: Rng> Builder<'a, R> {
             let warm = LIGHT_COLOUR * LIGHT_INTENSITY * if k == 0 { 1.0 } else { SECOND_LIGHT };
             self.scene.lights.push(Light { position: p, intensity: warm });
         }
-        self.scene
     }
 
     /// Posters and one piece of furniture against a wall.
