@@ -9,7 +9,8 @@ sizes; unpaired, so it asks only whether the seed medians of the two rows could 
 population).
 
 The smallest p a permutation test can give is 2 / C(m + n, m): 0.10 for 3 seeds against 3,
-0.029 for 4 against 4, 0.008 for 5 against 5; below 4 seeds a row no test can separate at 5 %.
+0.057 for 3 against 4, 0.029 for 4 against 4, 0.008 for 5 against 5: with three seeds a row
+against three or four, no difference can reach 5 %.
 
     python3 scripts/analysis/ablation-seeds.py [ablation.json] [--markdown OUT.md]"""
 import itertools, json, math, statistics as st, sys
