@@ -23,7 +23,7 @@ use crate::gpu::kernels::{kernel_spec, Binding, Kernel, KernelSpec, ShaderFeatur
 use crate::gpu::Rasterizer;
 use crate::gpu::uniforms::CameraUniform;
 use crate::gpu::{buffers, grid, GpuContext};
-use crate::render::{GpuScene, Renderer};
+use crate::render::{FrameState, GpuScene, Renderer};
 
 use Binding::{Storage as R, StorageRw as W, Uniform as U};
 
@@ -78,6 +78,12 @@ pub struct HostGradients {
 }
 
 impl Gradients {
+    /// The buffer the rasterizer's backward adds into: the fixed-point sums in the
+    /// deterministic mode, the float `v_projected` otherwise.
+    fn accumulator(&self) -> &wgpu::Buffer {
+        self.v_fixed.as_ref().unwrap_or(&self.v_projected)
+    }
+
     /// Buffers for `n` Gaussians; `deterministic` must match the [`Backward`] that fills them.
     pub fn new(device: &wgpu::Device, n: u32, sh_degree: u32, deterministic: bool) -> Self {
         let n64 = n as u64;
@@ -163,9 +169,19 @@ impl Backward {
         let frame = renderer.frame_buffers().expect("encode a forward frame before its backward pass");
         assert_eq!(grads.n, scene.num_gaussians, "gradient buffers are for another scene size");
         assert_eq!(grads.v_fixed.is_some(), self.fixed.is_some(), "gradient buffers are for the other accumulation mode");
-        let d = &renderer.ctx.device;
+        let binds = self.bind(&renderer.ctx.device, frame, scene, v_image, grads);
+        encoder.clear_buffer(grads.accumulator(), 0, None);
+        encoder.clear_buffer(&grads.grad_max, 0, None);
+        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("backward"), timestamp_writes: None });
+        for (kernel, bind, xy) in self.stages(&binds, frame, scene, v_image) {
+            kernel.record(&mut pass, bind, xy);
+        }
+    }
+
+    /// The bind groups of one backward pass over `frame`.
+    fn bind(&self, d: &wgpu::Device, frame: &FrameState, scene: &GpuScene, v_image: &wgpu::Buffer, grads: &Gradients) -> BackwardBinds {
         let sorted_ids = &frame.isect_pairs[frame.tile_sort.result_index()].1;
-        let accum = grads.v_fixed.as_ref().unwrap_or(&grads.v_projected);
+        let accum = grads.accumulator();
         let raster = self.rasterize_bwd.bind(
             d,
             &[
@@ -215,32 +231,54 @@ impl Backward {
                 &grads.means,
             ],
         );
-        let fixed = self.fixed.as_ref().map(|(abs_max, to_float)| {
-            let scale = abs_max.bind(d, &[v_image, &grads.grad_max]);
-            let convert = to_float.bind(d, &[accum, &grads.grad_max, &grads.v_projected]);
-            (abs_max, scale, to_float, convert)
+        let fixed = self.fixed.as_ref().map(|(abs_max, to_float)| FixedBinds {
+            scale: abs_max.bind(d, &[v_image, &grads.grad_max]),
+            convert: to_float.bind(d, &[accum, &grads.grad_max, &grads.v_projected]),
         });
-        encoder.clear_buffer(accum, 0, None);
-        encoder.clear_buffer(&grads.grad_max, 0, None);
-        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("backward"), timestamp_writes: None });
+        BackwardBinds { raster, project, sh, fixed }
+    }
+
+    /// The pass's kernels in order, each with its bind group and workgroup grid: (in the
+    /// deterministic mode, the fixed-point scale), the rasterizer's backward, (the conversion
+    /// back to floats), the projection's and the SH colour's backward.
+    fn stages<'a>(
+        &'a self,
+        binds: &'a BackwardBinds,
+        frame: &FrameState,
+        scene: &GpuScene,
+        v_image: &wgpu::Buffer,
+    ) -> Vec<(&'a Kernel, &'a wgpu::BindGroup, (u32, u32))> {
         let (tx, ty) = crate::gpu::uniforms::tile_count(frame.width, frame.height);
         let per_gaussian = grid(scene.num_gaussians.div_ceil(WG_SIZE).max(1));
+        let fixed = self.fixed.as_ref().zip(binds.fixed.as_ref());
         let mut stages = Vec::with_capacity(5);
-        if let Some((abs_max, scale, _, _)) = &fixed {
+        if let Some(((abs_max, _), b)) = fixed {
             let values = (v_image.size() / 4) as u32;
-            stages.push((*abs_max, scale, grid(values.div_ceil(WG_SIZE * ABS_MAX_RUN).max(1))));
+            stages.push((abs_max, &b.scale, grid(values.div_ceil(WG_SIZE * ABS_MAX_RUN).max(1))));
         }
-        stages.push((&self.rasterize_bwd, &raster, (tx, ty)));
-        if let Some((_, _, to_float, convert)) = &fixed {
+        stages.push((&self.rasterize_bwd, &binds.raster, (tx, ty)));
+        if let Some(((_, to_float), b)) = fixed {
             let values = scene.num_gaussians * V_PROJECTED_STRIDE as u32;
-            stages.push((*to_float, convert, grid(values.div_ceil(WG_SIZE).max(1))));
+            stages.push((to_float, &b.convert, grid(values.div_ceil(WG_SIZE).max(1))));
         }
-        stages.push((&self.project_bwd, &project, per_gaussian));
-        stages.push((&self.sh_bwd, &sh, per_gaussian));
-        for (kernel, bind, xy) in stages {
-            kernel.record(&mut pass, bind, xy);
-        }
+        stages.push((&self.project_bwd, &binds.project, per_gaussian));
+        stages.push((&self.sh_bwd, &binds.sh, per_gaussian));
+        stages
     }
+}
+
+/// Bind groups of one [`Backward::encode`].
+struct BackwardBinds {
+    raster: wgpu::BindGroup,
+    project: wgpu::BindGroup,
+    sh: wgpu::BindGroup,
+    fixed: Option<FixedBinds>,
+}
+
+/// The deterministic mode's extra bind groups: the scale search and the conversion to floats.
+struct FixedBinds {
+    scale: wgpu::BindGroup,
+    convert: wgpu::BindGroup,
 }
 
 /// `grad_abs_max.wgsl` on `values`, standalone (tests): the f32 bits of the largest |value|.
