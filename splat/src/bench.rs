@@ -276,66 +276,12 @@ pub fn train_step_on(
     frames: usize,
     deterministic: bool,
 ) -> anyhow::Result<TrainStepResult> {
-    use crate::backward::{Backward, Gradients};
-    use crate::fit::adam::{AdamConfig, GaussianAdam, ParamBuffers};
-    use crate::fit::loss::{LossConfig, LossPlan};
-    use crate::fit::mcmc::{McmcConfig, McmcKernels, NoiseBinding, RegGradBinding};
-    let (width, height, n) = (cam.width, cam.height, g.len());
-    let cam = *cam;
-    let ctx_features = crate::gpu::kernels::ShaderFeatures { deterministic, ..crate::gpu::kernels::ShaderFeatures::of(&renderer.ctx) };
-    let d = renderer.ctx.device.clone();
-    let q = renderer.ctx.queue.clone();
-    let scene = renderer.upload(g)?;
-    let grads = Gradients::new(&d, scene.num_gaussians, scene.sh_degree, ctx_features.deterministic);
-    let backward = Backward::new(&d, ctx_features);
-    let loss = LossPlan::new(&renderer.ctx, width, height, LossConfig::default())?;
-    let mk = McmcKernels::new(&d);
-    let mcmc = McmcConfig::default();
-    let noise = NoiseBinding::new(&d, &mk, &scene);
-    let reg = RegGradBinding::new(&d, &mk, &scene, &grads.opacity_logits, &grads.log_scales, mcmc.opacity_reg, mcmc.scale_reg);
-    let adam = GaussianAdam::new(&renderer.ctx, scene.num_gaussians, scene.sh_degree, AdamConfig::default())?;
-    let target = buffers::storage(&d, "target", (width * height * 3) as u64 * 4);
-    let v_image = buffers::storage(&d, "v_image", (width * height * 5) as u64 * 4);
-    let intersections = renderer.render_profiled(&scene, &cam, &RenderOptions::default())?.1.intersections;
+    let plan = TrainStepPlan::new(renderer, g, cam, deterministic)?;
+    let intersections = renderer.render_profiled(&plan.scene, cam, &RenderOptions::default())?.1.intersections;
     let mut times: Vec<Vec<f64>> = vec![Vec::new(); TRAIN_STAGES.len()];
-    let timed = |f: &mut dyn FnMut(&mut wgpu::CommandEncoder)| {
-        let mut enc = d.create_command_encoder(&Default::default());
-        f(&mut enc);
-        let start = Instant::now();
-        q.submit([enc.finish()]);
-        renderer_wait(&d);
-        start.elapsed().as_secs_f64() * 1e3
-    };
+    // Iteration 0 is a warm-up (first binds, first dispatches) and is not counted.
     for it in 0..=frames {
-        let mut t = [0.0f64; TRAIN_STAGES.len()];
-        {
-            let mut enc = d.create_command_encoder(&Default::default());
-            renderer.encode_forward(&mut enc, &scene, &cam, &RenderOptions::default())?;
-            let start = Instant::now();
-            q.submit([enc.finish()]);
-            renderer_wait(&d);
-            t[0] = start.elapsed().as_secs_f64() * 1e3;
-        }
-        let render_buf = &renderer.frame_buffers().expect("encoded").out_image;
-        let bindings = loss.bind(&d, render_buf, &target, None, &v_image);
-        t[1] = timed(&mut |enc| {
-            let mut pass = enc.begin_compute_pass(&Default::default());
-            loss.encode(&mut pass, &bindings);
-        });
-        t[2] = timed(&mut |enc| backward.encode(renderer, enc, &scene, &v_image, &grads));
-        t[3] = timed(&mut |enc| {
-            let mut pass = enc.begin_compute_pass(&Default::default());
-            reg.encode(&mk, &mut pass);
-        });
-        t[4] = timed(&mut |enc| {
-            let mut pass = enc.begin_compute_pass(&Default::default());
-            let gb = ParamBuffers { means: &grads.means, log_scales: &grads.log_scales, quats: &grads.quats, opacity_logits: &grads.opacity_logits, sh_dc: &grads.sh_dc, sh_rest: grads.sh_rest.each_ref() };
-            adam.step(&renderer.ctx, &mut pass, &ParamBuffers::of_scene(&scene), &gb, it as u32);
-        });
-        t[5] = timed(&mut |enc| {
-            let mut pass = enc.begin_compute_pass(&Default::default());
-            noise.encode(&q, &mk, &mut pass, it as u32, 0, 1e-6);
-        });
+        let t = plan.time_iteration(renderer, cam, it as u32)?;
         if it > 0 {
             for (k, v) in t.iter().enumerate() {
                 times[k].push(*v);
@@ -345,7 +291,104 @@ pub fn train_step_on(
     let stage_ms: Vec<(String, f64)> = TRAIN_STAGES.iter().zip(times).map(|(n, v)| (n.to_string(), median(v))).collect();
     let total_ms = stage_ms.iter().map(|s| s.1).sum();
     let sums = if deterministic { "fixed" } else { "float" };
-    Ok(TrainStepResult { sums, width, height, gaussians: n, intersections, stage_ms, total_ms })
+    Ok(TrainStepResult { sums, width: cam.width, height: cam.height, gaussians: g.len(), intersections, stage_ms, total_ms })
+}
+
+/// The GPU state of one training iteration as `synth fit` runs it (forward, loss, backward,
+/// MCMC regulariser, Adam, MCMC noise), with the fit's default configs.
+struct TrainStepPlan {
+    scene: crate::render::GpuScene,
+    grads: crate::backward::Gradients,
+    backward: crate::backward::Backward,
+    loss: crate::fit::loss::LossPlan,
+    mcmc_kernels: crate::fit::mcmc::McmcKernels,
+    noise: crate::fit::mcmc::NoiseBinding,
+    noise_scaler: f32,
+    reg: crate::fit::mcmc::RegGradBinding,
+    adam: crate::fit::adam::GaussianAdam,
+    /// `[h][w][3]` the (black) target image.
+    target: wgpu::Buffer,
+    /// `[5][h][w]` d loss / d the rendered planes.
+    v_image: wgpu::Buffer,
+}
+
+impl TrainStepPlan {
+    fn new(renderer: &Renderer, g: &crate::gaussians::Gaussians, cam: &crate::camera::Camera, deterministic: bool) -> anyhow::Result<Self> {
+        use crate::backward::{Backward, Gradients};
+        use crate::fit::adam::{AdamConfig, GaussianAdam};
+        use crate::fit::loss::{LossConfig, LossPlan};
+        use crate::fit::mcmc::{McmcConfig, McmcKernels, NoiseBinding, RegGradBinding};
+        let features = crate::gpu::kernels::ShaderFeatures { deterministic, ..crate::gpu::kernels::ShaderFeatures::of(&renderer.ctx) };
+        let d = &renderer.ctx.device;
+        let pixels = cam.width as u64 * cam.height as u64;
+        let scene = renderer.upload(g)?;
+        let grads = Gradients::new(d, scene.num_gaussians, scene.sh_degree, features.deterministic);
+        let mcmc_kernels = McmcKernels::new(d);
+        let mcmc = McmcConfig::default();
+        let adam_cfg = AdamConfig::default();
+        // The first step's noise, as the fit draws it (the magnitude does not change the time).
+        let noise_scaler = mcmc.noise_scaler(adam_cfg.lr.means_at(0, adam_cfg.total_steps, adam_cfg.scene_scale) as f32);
+        Ok(TrainStepPlan {
+            backward: Backward::new(d, features),
+            loss: LossPlan::new(&renderer.ctx, cam.width, cam.height, LossConfig::default())?,
+            noise: NoiseBinding::new(d, &mcmc_kernels, &scene),
+            reg: RegGradBinding::new(d, &mcmc_kernels, &scene, &grads.opacity_logits, &grads.log_scales, mcmc.opacity_reg, mcmc.scale_reg),
+            adam: GaussianAdam::new(&renderer.ctx, scene.num_gaussians, scene.sh_degree, adam_cfg)?,
+            target: buffers::storage(d, "target", pixels * 3 * 4),
+            v_image: buffers::storage(d, "v_image", pixels * crate::render::OUTPUT_PLANES * 4),
+            noise_scaler,
+            mcmc_kernels,
+            grads,
+            scene,
+        })
+    }
+
+    /// Runs iteration `it`, each stage submitted and waited for alone; ms per [`TRAIN_STAGES`].
+    fn time_iteration(&self, renderer: &mut Renderer, cam: &crate::camera::Camera, it: u32) -> anyhow::Result<[f64; TRAIN_STAGES.len()]> {
+        use crate::fit::adam::ParamBuffers;
+        let d = renderer.ctx.device.clone();
+        let q = renderer.ctx.queue.clone();
+        let timed = |f: &mut dyn FnMut(&mut wgpu::CommandEncoder)| {
+            let mut enc = d.create_command_encoder(&Default::default());
+            f(&mut enc);
+            let start = Instant::now();
+            q.submit([enc.finish()]);
+            renderer_wait(&d);
+            start.elapsed().as_secs_f64() * 1e3
+        };
+        let mut t = [0.0f64; TRAIN_STAGES.len()];
+        {
+            let mut enc = d.create_command_encoder(&Default::default());
+            renderer.encode_forward(&mut enc, &self.scene, cam, &RenderOptions::default())?;
+            let start = Instant::now();
+            q.submit([enc.finish()]);
+            renderer_wait(&d);
+            t[0] = start.elapsed().as_secs_f64() * 1e3;
+        }
+        let renderer = &*renderer;
+        let render_buf = &renderer.frame_buffers().expect("encoded").out_image;
+        let bindings = self.loss.bind(&d, render_buf, &self.target, None, &self.v_image);
+        t[1] = timed(&mut |enc| {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            self.loss.encode(&mut pass, &bindings);
+        });
+        t[2] = timed(&mut |enc| self.backward.encode(renderer, enc, &self.scene, &self.v_image, &self.grads));
+        t[3] = timed(&mut |enc| {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            self.reg.encode(&self.mcmc_kernels, &mut pass);
+        });
+        t[4] = timed(&mut |enc| {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            let g = &self.grads;
+            let gb = ParamBuffers { means: &g.means, log_scales: &g.log_scales, quats: &g.quats, opacity_logits: &g.opacity_logits, sh_dc: &g.sh_dc, sh_rest: g.sh_rest.each_ref() };
+            self.adam.step(&renderer.ctx, &mut pass, &ParamBuffers::of_scene(&self.scene), &gb, it);
+        });
+        t[5] = timed(&mut |enc| {
+            let mut pass = enc.begin_compute_pass(&Default::default());
+            self.noise.encode(&q, &self.mcmc_kernels, &mut pass, it, 0, self.noise_scaler);
+        });
+        Ok(t)
+    }
 }
 
 fn renderer_wait(d: &wgpu::Device) {

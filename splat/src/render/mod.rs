@@ -30,7 +30,7 @@ const PROJECTED_BYTES: u64 = 32;
 /// Bytes of one colour (vec4<f32>).
 const COLOR_BYTES: u64 = 16;
 /// Float planes of the output image: rgb (3), alpha, depth.
-const OUTPUT_PLANES: u64 = 5;
+pub(crate) const OUTPUT_PLANES: u64 = 5;
 /// Depth keys are full f32 bit patterns.
 const DEPTH_KEY_BITS: u32 = 32;
 /// Byte offsets in the indirect-dispatch buffer written by `isect_args.wgsl`: one grid for

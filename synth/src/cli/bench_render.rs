@@ -64,7 +64,19 @@ pub fn run(args: &Args) -> Result<()> {
     let mut maker = SampleMaker::new(renderer, scene, setup.settings.grid, setup.settings.background);
     maker.make(&setup.job(Domain::Synthetic, 0))?; // warm-up: pipelines, buffers
     maker.times = Default::default();
+    let shard_bytes = time_views(&mut maker, &setup, views)?;
+    let report = Report::new(&maker, &setup, views, shard_bytes);
+    report.print();
+    if let Some(path) = &args.json {
+        let json = serde_json::to_string_pretty(&report)?;
+        splat::output::write_atomic(path, |tmp| Ok(std::fs::write(tmp, &json)?))?;
+    }
+    Ok(())
+}
 
+/// Makes views `1..=views` into one shard in a temporary folder (removed afterwards), adding
+/// the shard writing to `maker.times.write`; returns the shard's size in bytes.
+fn time_views(maker: &mut SampleMaker, setup: &Setup, views: usize) -> Result<u64> {
     let dir = std::env::temp_dir().join(format!("synth-bench-render-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let result = (|| -> Result<u64> {
@@ -81,44 +93,45 @@ pub fn run(args: &Args) -> Result<()> {
         Ok(entry.bytes)
     })();
     let _ = std::fs::remove_dir_all(&dir);
-    let shard_bytes = result?;
+    result
+}
 
-    let t = maker.times;
-    let per_s = |d: std::time::Duration| views as f64 / d.as_secs_f64().max(1e-9);
-    let total = t.render + t.prepare + t.write;
-    let report = Report {
-        adapter: maker.renderer.ctx.describe(),
-        scene: setup.settings.scene.clone(),
-        gaussians: setup.gaussians.len(),
-        width: setup.settings.width,
-        height: setup.settings.height,
-        grid: setup.settings.grid,
-        views,
-        render_s: t.render.as_secs_f64(),
-        prepare_s: t.prepare.as_secs_f64(),
-        write_s: t.write.as_secs_f64(),
-        render_views_per_s: per_s(t.render),
-        prepare_views_per_s: per_s(t.prepare),
-        write_views_per_s: per_s(t.write),
-        total_views_per_s: per_s(total),
-        shard_bytes,
-    };
-    println!(
-        "{} views at {}x{} ({} Gaussians, {}): render {:.2} views/s, maps + inputs {:.1} views/s, write {:.1} views/s, all {:.2} views/s; {:.0} kB per sample",
-        views,
-        report.width,
-        report.height,
-        report.gaussians,
-        report.adapter,
-        report.render_views_per_s,
-        report.prepare_views_per_s,
-        report.write_views_per_s,
-        report.total_views_per_s,
-        shard_bytes as f64 / views as f64 / 1e3
-    );
-    if let Some(path) = &args.json {
-        let json = serde_json::to_string_pretty(&report)?;
-        splat::output::write_atomic(path, |tmp| Ok(std::fs::write(tmp, &json)?))?;
+impl Report {
+    fn new(maker: &SampleMaker, setup: &Setup, views: usize, shard_bytes: u64) -> Self {
+        let t = maker.times;
+        let per_s = |d: std::time::Duration| views as f64 / d.as_secs_f64().max(1e-9);
+        Report {
+            adapter: maker.renderer.ctx.describe(),
+            scene: setup.settings.scene.clone(),
+            gaussians: setup.gaussians.len(),
+            width: setup.settings.width,
+            height: setup.settings.height,
+            grid: setup.settings.grid,
+            views,
+            render_s: t.render.as_secs_f64(),
+            prepare_s: t.prepare.as_secs_f64(),
+            write_s: t.write.as_secs_f64(),
+            render_views_per_s: per_s(t.render),
+            prepare_views_per_s: per_s(t.prepare),
+            write_views_per_s: per_s(t.write),
+            total_views_per_s: per_s(t.render + t.prepare + t.write),
+            shard_bytes,
+        }
     }
-    Ok(())
+
+    fn print(&self) {
+        println!(
+            "{} views at {}x{} ({} Gaussians, {}): render {:.2} views/s, maps + inputs {:.1} views/s, write {:.1} views/s, all {:.2} views/s; {:.0} kB per sample",
+            self.views,
+            self.width,
+            self.height,
+            self.gaussians,
+            self.adapter,
+            self.render_views_per_s,
+            self.prepare_views_per_s,
+            self.write_views_per_s,
+            self.total_views_per_s,
+            self.shard_bytes as f64 / self.views as f64 / 1e3
+        );
+    }
 }
