@@ -70,7 +70,7 @@ pub enum PnpFailure {
 
 fn project(w2c: &DMat4, cam: &Camera, x: DVec3) -> Option<DVec2> {
     let p = w2c.transform_point3(x);
-    (p.z > 1e-6).then(|| DVec2::new(cam.fx * p.x / p.z + cam.cx, cam.fy * p.y / p.z + cam.cy))
+    (p.z > MIN_DEPTH).then(|| DVec2::new(cam.fx * p.x / p.z + cam.cx, cam.fy * p.y / p.z + cam.cy))
 }
 
 fn residual(w2c: &DMat4, cam: &Camera, x: DVec3, q: DVec2) -> f64 {
@@ -140,73 +140,105 @@ fn robust_cost(w2c: &DMat4, cam: &Camera, world: &[DVec3], image: &[DVec2], idx:
         .sum()
 }
 
+/// Initial LM damping (Marquardt 1963; Numerical Recipes' `mrqmin` starts at 0.001).
+const LM_LAMBDA_INIT: f64 = 1e-3;
+/// Damping factor after an accepted step: milder than Numerical Recipes' 0.1, so that one
+/// lucky step does not turn the next into a Gauss-Newton jump.
+const LM_LAMBDA_DECREASE: f64 = 0.3;
+/// Damping factor after a rejected step (Numerical Recipes' `mrqmin`).
+const LM_LAMBDA_INCREASE: f64 = 10.0;
+/// Smallest damping kept after accepted steps.
+const LM_LAMBDA_MIN: f64 = 1e-9;
+/// Rejected steps tried (each with 10x the damping) before an iteration gives up.
+const LM_TRIES: usize = 10;
+/// Floor of a Hessian diagonal entry in the damping term (`lambda * max(H_ii, floor)`), so
+/// that a direction the points do not constrain is still damped.
+const LM_DIAGONAL_FLOOR: f64 = 1e-9;
+/// A step whose squared norm is below this has converged.
+const LM_CONVERGED_STEP_SQ: f64 = 1e-20;
+/// Points nearer the camera plane than this (scene units) are left out of the normal equations.
+const MIN_DEPTH: f64 = 1e-6;
+
 /// Levenberg-Marquardt on the reprojection error of the points `idx` (Huber IRLS weights).
 pub fn polish(w2c: &DMat4, cam: &Camera, world: &[DVec3], image: &[DVec2], idx: &[usize], cfg: &PnpConfig) -> DMat4 {
     let k = cfg.huber_px;
     let mut pose = *w2c;
     let mut cost = robust_cost(&pose, cam, world, image, idx, k);
-    let mut lambda = 1e-3;
+    let mut lambda = LM_LAMBDA_INIT;
     for _ in 0..cfg.polish_iterations {
-        let mut h = [[0.0f64; 6]; 6];
-        let mut g = [0.0f64; 6];
-        for &i in idx {
-            let p = pose.transform_point3(world[i]);
-            if p.z <= 1e-6 {
-                continue;
-            }
-            let (iz, iz2) = (1.0 / p.z, 1.0 / (p.z * p.z));
-            let proj = DVec2::new(cam.fx * p.x * iz + cam.cx, cam.fy * p.y * iz + cam.cy);
-            let r = proj - image[i];
-            let n = r.length();
-            let w = if n <= k { 1.0 } else { k / n };
-            // d proj / d p_cam.
-            let jp = [[cam.fx * iz, 0.0, -cam.fx * p.x * iz2], [0.0, cam.fy * iz, -cam.fy * p.y * iz2]];
-            // d p_cam / d (omega, nu) = [-[p]x | I].
-            let dp: [[f64; 6]; 3] = [
-                [0.0, p.z, -p.y, 1.0, 0.0, 0.0],
-                [-p.z, 0.0, p.x, 0.0, 1.0, 0.0],
-                [p.y, -p.x, 0.0, 0.0, 0.0, 1.0],
-            ];
-            let mut j = [[0.0f64; 6]; 2];
-            for a in 0..2 {
-                for c in 0..6 {
-                    j[a][c] = (0..3).map(|b| jp[a][b] * dp[b][c]).sum();
-                }
-            }
-            let rr = [r.x, r.y];
-            for a in 0..2 {
-                for c in 0..6 {
-                    g[c] += w * j[a][c] * rr[a];
-                    for d in 0..6 {
-                        h[c][d] += w * j[a][c] * j[a][d];
-                    }
-                }
-            }
-        }
+        let (h, g) = normal_equations(&pose, cam, world, image, idx, k);
         let mut improved = false;
-        for _ in 0..10 {
+        for _ in 0..LM_TRIES {
             let mut hd = h;
             for (c, row) in hd.iter_mut().enumerate() {
-                row[c] += lambda * h[c][c].max(1e-9);
+                row[c] += lambda * h[c][c].max(LM_DIAGONAL_FLOOR);
             }
             let Some(step) = solve6(&hd, &g.map(|v| -v)) else { break };
             let cand = orthonormal(&apply_twist(&pose, DVec3::new(step[0], step[1], step[2]), DVec3::new(step[3], step[4], step[5])));
             let c = robust_cost(&cand, cam, world, image, idx, k);
             if c < cost {
-                let small = step.iter().map(|v| v * v).sum::<f64>() < 1e-20;
+                let small = step.iter().map(|v| v * v).sum::<f64>() < LM_CONVERGED_STEP_SQ;
                 pose = cand;
                 cost = c;
-                lambda = (lambda * 0.3).max(1e-9);
+                lambda = (lambda * LM_LAMBDA_DECREASE).max(LM_LAMBDA_MIN);
                 improved = !small;
                 break;
             }
-            lambda *= 10.0;
+            lambda *= LM_LAMBDA_INCREASE;
         }
         if !improved {
             break;
         }
     }
     pose
+}
+
+/// The Huber-weighted Gauss-Newton system `(J^T W J, J^T W r)` of the reprojection errors of
+/// the points `idx` at `pose`, over a left-multiplied twist (omega, nu).
+fn normal_equations(pose: &DMat4, cam: &Camera, world: &[DVec3], image: &[DVec2], idx: &[usize], k: f64) -> ([[f64; 6]; 6], [f64; 6]) {
+    let mut h = [[0.0f64; 6]; 6];
+    let mut g = [0.0f64; 6];
+    for &i in idx {
+        let p = pose.transform_point3(world[i]);
+        if p.z <= MIN_DEPTH {
+            continue;
+        }
+        let (j, r) = reprojection_jacobian(cam, p, image[i]);
+        let n = r.length();
+        let w = if n <= k { 1.0 } else { k / n };
+        let rr = [r.x, r.y];
+        for a in 0..2 {
+            for c in 0..6 {
+                g[c] += w * j[a][c] * rr[a];
+                for d in 0..6 {
+                    h[c][d] += w * j[a][c] * j[a][d];
+                }
+            }
+        }
+    }
+    (h, g)
+}
+
+/// The residual `project(p) - observed` (px) of the camera-frame point `p` and its 2x6
+/// Jacobian with respect to a left-multiplied twist (omega, nu) of the pose.
+fn reprojection_jacobian(cam: &Camera, p: DVec3, observed: DVec2) -> ([[f64; 6]; 2], DVec2) {
+    let (iz, iz2) = (1.0 / p.z, 1.0 / (p.z * p.z));
+    let proj = DVec2::new(cam.fx * p.x * iz + cam.cx, cam.fy * p.y * iz + cam.cy);
+    // d proj / d p_cam.
+    let jp = [[cam.fx * iz, 0.0, -cam.fx * p.x * iz2], [0.0, cam.fy * iz, -cam.fy * p.y * iz2]];
+    // d p_cam / d (omega, nu) = [-[p]x | I].
+    let dp: [[f64; 6]; 3] = [
+        [0.0, p.z, -p.y, 1.0, 0.0, 0.0],
+        [-p.z, 0.0, p.x, 0.0, 1.0, 0.0],
+        [p.y, -p.x, 0.0, 0.0, 0.0, 1.0],
+    ];
+    let mut j = [[0.0f64; 6]; 2];
+    for a in 0..2 {
+        for c in 0..6 {
+            j[a][c] = (0..3).map(|b| jp[a][b] * dp[b][c]).sum();
+        }
+    }
+    (j, proj - observed)
 }
 
 fn inliers_of(w2c: &DMat4, cam: &Camera, world: &[DVec3], image: &[DVec2], px: f64) -> Vec<usize> {
@@ -268,4 +300,37 @@ pub fn solve(world: &[DVec3], image: &[DVec2], cam: &Camera, cfg: &PnpConfig) ->
     }
     let rmse_px = (inliers.iter().map(|&i| residual(&w2c, cam, world[i], image[i]).powi(2)).sum::<f64>() / inliers.len() as f64).sqrt();
     Ok(PnpSolution { w2c, c2w: rigid_inverse(&w2c), inliers, rmse_px })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The polish's Jacobian against central differences of the projection under
+    /// [`apply_twist`], one twist coordinate at a time.
+    #[test]
+    fn reprojection_jacobian_matches_finite_differences_of_a_twist() {
+        let c2w = DMat4::from_rotation_translation(DQuat::from_axis_angle(DVec3::new(0.3, 1.0, -0.2).normalize(), 0.4), DVec3::new(0.5, -0.3, 1.2));
+        let cam = Camera { c2w, fx: 262.5, fy: 250.0, cx: 160.0, cy: 120.0, width: 320, height: 240 };
+        let w2c = rigid_inverse(&c2w);
+        let observed = DVec2::new(150.0, 131.0);
+        let h = 1e-6;
+        for x_cam in [DVec3::new(0.3, -0.2, 2.0), DVec3::new(-1.1, 0.7, 0.8), DVec3::new(0.05, 0.4, 5.0)] {
+            let x = c2w.transform_point3(x_cam);
+            let (j, r) = reprojection_jacobian(&cam, w2c.transform_point3(x), observed);
+            assert!((r - (project(&w2c, &cam, x).unwrap() - observed)).length() < 1e-9);
+            for c in 0..6 {
+                let moved = |sign: f64| {
+                    let mut xi = [0.0; 6];
+                    xi[c] = sign * h;
+                    let pose = apply_twist(&w2c, DVec3::new(xi[0], xi[1], xi[2]), DVec3::new(xi[3], xi[4], xi[5]));
+                    project(&pose, &cam, x).unwrap()
+                };
+                let fd = (moved(1.0) - moved(-1.0)) / (2.0 * h);
+                let scale = fd.length().max(1.0);
+                assert!((fd.x - j[0][c]).abs() < 1e-5 * scale, "point {x_cam}, column {c}: x {} vs {}", fd.x, j[0][c]);
+                assert!((fd.y - j[1][c]).abs() < 1e-5 * scale, "point {x_cam}, column {c}: y {} vs {}", fd.y, j[1][c]);
+            }
+        }
+    }
 }
