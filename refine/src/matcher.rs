@@ -156,6 +156,14 @@ impl LkPyramid {
     }
 }
 
+/// OpenCV `calcOpticalFlowPyrLK`'s default `minEigThreshold`: the structure tensor's smaller
+/// eigenvalue per window pixel below which a track is dropped. It is per pixel on [0, 1]
+/// images; these are contrast-normalised (unit local std), so the same bound is far from
+/// binding.
+const LK_MIN_EIG_PER_PIXEL: f32 = 1e-4;
+/// Structure-tensor determinant below which its inverse is not formed.
+const LK_MIN_DET: f32 = 1e-12;
+
 /// Tracks `p` (in `from`) into `to` with pyramidal LK starting from the displacement `guess`;
 /// returns the position in `to`, or `None` when the window leaves the image or the structure
 /// tensor is degenerate.
@@ -163,36 +171,63 @@ pub fn lk_track(from: &LkPyramid, to: &LkPyramid, p: [f32; 2], guess: [f32; 2], 
     let r = cfg.lk_half_window as isize;
     let top = from.levels.len().min(to.levels.len()) - 1;
     let mut d = [guess[0] / (1 << top) as f32, guess[1] / (1 << top) as f32];
-    let n = ((2 * r + 1) * (2 * r + 1)) as usize;
-    let mut tpl = vec![0.0f32; n];
-    let mut gxs = vec![0.0f32; n];
-    let mut gys = vec![0.0f32; n];
     for level in (0..=top).rev() {
         let scale = 1.0 / (1 << level) as f32;
         let (x, y) = (p[0] * scale, p[1] * scale);
-        let (t, (gx, gy), img) = (&from.levels[level], &from.grads[level], &to.levels[level]);
+        let window = LkWindow::new(&from.levels[level], &from.grads[level], x, y, r)?;
+        d = window.track(&to.levels[level], x, y, d, cfg)?;
+        if level > 0 {
+            d = [2.0 * d[0], 2.0 * d[1]];
+        }
+    }
+    let q = [p[0] + d[0], p[1] + d[1]];
+    to.levels[0].inside(q[0], q[1], 1.0).then_some(q)
+}
+
+/// One level's template window of inverse compositional LK: the template values and
+/// gradients, `[(2r+1)^2]` row-major, and the structure tensor `[[a, b], [b, c]]`.
+struct LkWindow {
+    r: isize,
+    tpl: Vec<f32>,
+    gxs: Vec<f32>,
+    gys: Vec<f32>,
+    a: f32,
+    b: f32,
+    c: f32,
+    det: f32,
+}
+
+impl LkWindow {
+    /// The window of `t` (gradients `gx`, `gy`) around `(x, y)`; `None` where its structure
+    /// tensor is degenerate (a flat or one-directional patch).
+    fn new(t: &Gray, (gx, gy): &(Gray, Gray), x: f32, y: f32, r: isize) -> Option<Self> {
+        let n = ((2 * r + 1) * (2 * r + 1)) as usize;
+        let (mut tpl, mut gxs, mut gys) = (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
         let (mut a, mut b, mut c) = (0.0f32, 0.0f32, 0.0f32);
-        let mut k = 0;
         for dy in -r..=r {
             for dx in -r..=r {
                 let (sx, sy) = (x + dx as f32, y + dy as f32);
-                tpl[k] = t.sample(sx, sy);
+                tpl.push(t.sample(sx, sy));
                 let (ix, iy) = (gx.sample(sx, sy), gy.sample(sx, sy));
-                gxs[k] = ix;
-                gys[k] = iy;
+                gxs.push(ix);
+                gys.push(iy);
                 a += ix * ix;
                 b += ix * iy;
                 c += iy * iy;
-                k += 1;
             }
         }
         let det = a * c - b * b;
         let min_eig = 0.5 * (a + c) - (0.25 * (a - c) * (a - c) + b * b).sqrt();
-        // OpenCV's minEigThreshold (1e-4) is per pixel of the window, on [0, 1] images; these are
-        // contrast-normalised (unit local std), so the same bound is far from binding.
-        if det.abs() < 1e-12 || min_eig / (n as f32) < 1e-4 {
+        if det.abs() < LK_MIN_DET || min_eig / (n as f32) < LK_MIN_EIG_PER_PIXEL {
             return None;
         }
+        Some(LkWindow { r, tpl, gxs, gys, a, b, c, det })
+    }
+
+    /// Gauss-Newton iterations of the displacement `d` of the window at `(x, y)` into `img`;
+    /// `None` where the point leaves the image.
+    fn track(&self, img: &Gray, x: f32, y: f32, mut d: [f32; 2], cfg: &MatcherConfig) -> Option<[f32; 2]> {
+        let (r, a, b, c, det) = (self.r, self.a, self.b, self.c, self.det);
         for _ in 0..cfg.lk_iterations {
             let (qx, qy) = (x + d[0], y + d[1]);
             // Sampling clamps at the border, so the window may overhang; the point may not.
@@ -203,9 +238,9 @@ pub fn lk_track(from: &LkPyramid, to: &LkPyramid, p: [f32; 2], guess: [f32; 2], 
             let mut k = 0;
             for dy in -r..=r {
                 for dx in -r..=r {
-                    let e = img.sample(qx + dx as f32, qy + dy as f32) - tpl[k];
-                    bx += e * gxs[k];
-                    by += e * gys[k];
+                    let e = img.sample(qx + dx as f32, qy + dy as f32) - self.tpl[k];
+                    bx += e * self.gxs[k];
+                    by += e * self.gys[k];
                     k += 1;
                 }
             }
@@ -216,12 +251,8 @@ pub fn lk_track(from: &LkPyramid, to: &LkPyramid, p: [f32; 2], guess: [f32; 2], 
                 break;
             }
         }
-        if level > 0 {
-            d = [2.0 * d[0], 2.0 * d[1]];
-        }
+        Some(d)
     }
-    let q = [p[0] + d[0], p[1] + d[1]];
-    to.levels[0].inside(q[0], q[1], 1.0).then_some(q)
 }
 
 /// LK from the render's corners into the query, each track checked by tracking it back.
