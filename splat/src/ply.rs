@@ -357,32 +357,37 @@ fn skip<R: Read>(r: &mut R, n: u64) -> io::Result<u64> {
 
 /// Skips all records of an element that comes before `vertex`.
 fn skip_element<R: Read>(r: &mut R, el: &ElementDef, name: &str) -> Result<(), PlyError> {
-    let io_err = |source| PlyError::Io { path: name.into(), cause: source };
-    let truncated = |expected: u128, found: u128| PlyError::Truncated {
-        path: name.into(),
-        what: format!("element `{}`", el.name),
-        expected,
-        found,
-    };
-    let scalars: Option<Vec<Scalar>> = el
-        .properties
+    match record_stride(el) {
+        Some(stride) => skip_fixed_records(r, el, name, stride),
+        None => skip_list_records(r, el, name),
+    }
+}
+
+/// Bytes of one record of `el`, where it has no list property (every record the same size).
+fn record_stride(el: &ElementDef) -> Option<u128> {
+    el.properties
         .values()
         .map(|p| match &p.data_type {
-            PropertyType::Scalar(t) => Some(Scalar::of(t)),
+            PropertyType::Scalar(t) => Some(Scalar::of(t).size() as u128),
             PropertyType::List(..) => None,
         })
-        .collect();
-    if let Some(scalars) = scalars {
-        let stride: u128 = scalars.iter().map(|s| s.size() as u128).sum();
-        let total = stride * el.count as u128;
-        let want = u64::try_from(total).unwrap_or(u64::MAX);
-        let got = skip(r, want).map_err(io_err)?;
-        if u128::from(got) < total {
-            return Err(truncated(total, got.into()));
-        }
-        return Ok(());
+        .sum()
+}
+
+/// Skips `el.count` records of `stride` bytes in one go.
+fn skip_fixed_records<R: Read>(r: &mut R, el: &ElementDef, name: &str, stride: u128) -> Result<(), PlyError> {
+    let total = stride * el.count as u128;
+    let want = u64::try_from(total).unwrap_or(u64::MAX);
+    let got = skip(r, want).map_err(|cause| PlyError::Io { path: name.into(), cause })?;
+    if u128::from(got) < total {
+        return Err(truncated_element(name, el, total, got.into()));
     }
-    // Lists: walk the records.
+    Ok(())
+}
+
+/// Skips `el.count` records with list properties, reading each list's length.
+fn skip_list_records<R: Read>(r: &mut R, el: &ElementDef, name: &str) -> Result<(), PlyError> {
+    let io_err = |cause| PlyError::Io { path: name.into(), cause };
     let mut consumed: u128 = 0;
     let mut scratch = [0u8; 8];
     for _ in 0..el.count {
@@ -397,27 +402,35 @@ fn skip_element<R: Read>(r: &mut R, el: &ElementDef, name: &str) -> Result<(), P
                     let got = read_full(r, &mut scratch[..c.size()]).map_err(io_err)?;
                     consumed += got as u128;
                     if got < c.size() {
-                        return Err(truncated(consumed - got as u128 + c.size() as u128, consumed));
+                        return Err(truncated_element(name, el, consumed - got as u128 + c.size() as u128, consumed));
                     }
-                    let n = c.decode(&scratch);
-                    if !(0.0..=u32::MAX as f64).contains(&n) || n.fract() != 0.0 {
-                        return Err(PlyError::Property {
-                            path: name.into(),
-                            problem: format!("element `{}`: list `{}` has length {n}", el.name, p.name),
-                        });
-                    }
-                    n as u64
+                    list_length(c.decode(&scratch), el, &p.name, name)?
                 }
             };
             let want = items * item.size() as u64;
             let got = skip(r, want).map_err(io_err)?;
             consumed += u128::from(got);
             if got < want {
-                return Err(truncated(consumed - u128::from(got) + u128::from(want), consumed));
+                return Err(truncated_element(name, el, consumed - u128::from(got) + u128::from(want), consumed));
             }
         }
     }
     Ok(())
+}
+
+/// A list length as read (any PLY scalar type): a whole number in `0..=u32::MAX`.
+fn list_length(n: f64, el: &ElementDef, property: &str, name: &str) -> Result<u64, PlyError> {
+    if !(0.0..=u32::MAX as f64).contains(&n) || n.fract() != 0.0 {
+        return Err(PlyError::Property {
+            path: name.into(),
+            problem: format!("element `{}`: list `{property}` has length {n}", el.name),
+        });
+    }
+    Ok(n as u64)
+}
+
+fn truncated_element(name: &str, el: &ElementDef, expected: u128, found: u128) -> PlyError {
+    PlyError::Truncated { path: name.into(), what: format!("element `{}`", el.name), expected, found }
 }
 
 /// Where one decoded value comes from.
