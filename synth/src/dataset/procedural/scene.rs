@@ -283,54 +283,81 @@ impl Pattern {
                 }
             }
             Pattern::Noise { a, b, scale, octaves, seed } => a.lerp(*b, fbm(*seed, st / *scale, *octaves)),
-            Pattern::Tiles { tile, grout, size, grout_width, variation, seed } => {
-                let cell = (st / *size).floor();
-                let local = st - cell * *size;
-                if local.x < *grout_width || local.y < *grout_width {
-                    *grout
-                } else {
-                    let h = hash2(*seed, cell.x as i64, cell.y as i64);
-                    (*tile * (1.0 + variation * (2.0 * h - 1.0))).clamp(DVec3::ZERO, DVec3::ONE)
-                }
-            }
-            Pattern::Planks { a, b, width, seed } => {
-                let row = (st.y / width).floor();
-                let tint = hash2(*seed, row as i64, 0);
-                // Grain: noise stretched along the boards.
-                let grain = fbm(seed.wrapping_add(1), DVec2::new(st.x * 2.0, st.y * 25.0), 3);
-                let base = a.lerp(*b, 0.25 + 0.5 * tint);
-                let edge = ((st.y / width).rem_euclid(1.0) * width) < PLANK_GAP;
-                if edge {
-                    base * PLANK_GAP_SHADE
-                } else {
-                    base * (0.8 + 0.4 * grain)
-                }
-            }
-            Pattern::Mosaic { palette, cell, seed } => {
-                if palette.is_empty() {
-                    return DVec3::splat(0.5);
-                }
-                let c = (st / *cell).floor();
-                let (ix, iy) = (c.x as i64, c.y as i64);
-                let pick = |salt: u64| {
-                    let h = hash2(seed.wrapping_add(salt), ix, iy);
-                    palette[((h * palette.len() as f64) as usize).min(palette.len() - 1)]
-                };
-                let local = st / *cell - c;
-                let centre = DVec2::new(
-                    0.3 + 0.4 * hash2(seed.wrapping_add(3), ix, iy),
-                    0.3 + 0.4 * hash2(seed.wrapping_add(4), ix, iy),
-                );
-                let radius = 0.15 + 0.2 * hash2(seed.wrapping_add(5), ix, iy);
-                if (local - centre).length() < radius {
-                    pick(2)
-                } else {
-                    pick(1)
-                }
-            }
+            Pattern::Tiles { tile, grout, size, grout_width, variation, seed } => tiles(st, *tile, *grout, *size, *grout_width, *variation, *seed),
+            Pattern::Planks { a, b, width, seed } => planks(st, *a, *b, *width, *seed),
+            Pattern::Mosaic { palette, cell, seed } => mosaic(st, palette, *cell, *seed),
         }
     }
 }
+
+/// Square tiles of `size` with `grout_width` joints, each tile's brightness varied by up to
+/// `±variation`.
+fn tiles(st: DVec2, tile: Rgb, grout: Rgb, size: f64, grout_width: f64, variation: f64, seed: u64) -> Rgb {
+    let cell = (st / size).floor();
+    let local = st - cell * size;
+    if local.x < grout_width || local.y < grout_width {
+        grout
+    } else {
+        let h = hash2(seed, cell.x as i64, cell.y as i64);
+        (tile * (1.0 + variation * (2.0 * h - 1.0))).clamp(DVec3::ZERO, DVec3::ONE)
+    }
+}
+
+/// Floor boards `width` wide along s: a tint per board between `a` and `b`, a grain of noise
+/// stretched along the board, a dark gap between boards.
+fn planks(st: DVec2, a: Rgb, b: Rgb, width: f64, seed: u64) -> Rgb {
+    let row = (st.y / width).floor();
+    let tint = hash2(seed, row as i64, 0);
+    let grain = fbm(seed.wrapping_add(1), st * PLANK_GRAIN_STRETCH, PLANK_GRAIN_OCTAVES);
+    let base = a.lerp(b, PLANK_TINT.0 + PLANK_TINT.1 * tint);
+    let edge = ((st.y / width).rem_euclid(1.0) * width) < PLANK_GAP;
+    if edge {
+        base * PLANK_GAP_SHADE
+    } else {
+        base * (PLANK_GRAIN_SHADE.0 + PLANK_GRAIN_SHADE.1 * grain)
+    }
+}
+
+/// Cells of `cell` size, each a palette colour with a disc of another one at a random centre
+/// and radius inside it.
+fn mosaic(st: DVec2, palette: &[Rgb], cell: f64, seed: u64) -> Rgb {
+    if palette.is_empty() {
+        return DVec3::splat(0.5);
+    }
+    let c = (st / cell).floor();
+    let (ix, iy) = (c.x as i64, c.y as i64);
+    let draw = |salt: u64| hash2(seed.wrapping_add(salt), ix, iy);
+    let pick = |salt: u64| palette[((draw(salt) * palette.len() as f64) as usize).min(palette.len() - 1)];
+    let local = st / cell - c;
+    let centre = DVec2::new(
+        MOSAIC_CENTRE.0 + MOSAIC_CENTRE.1 * draw(MOSAIC_SALT_CENTRE_X),
+        MOSAIC_CENTRE.0 + MOSAIC_CENTRE.1 * draw(MOSAIC_SALT_CENTRE_Y),
+    );
+    let radius = MOSAIC_RADIUS.0 + MOSAIC_RADIUS.1 * draw(MOSAIC_SALT_RADIUS);
+    if (local - centre).length() < radius {
+        pick(MOSAIC_SALT_DISC)
+    } else {
+        pick(MOSAIC_SALT_CELL)
+    }
+}
+
+/// Board grain: fBm coordinates scaled (s, t), so streaks run along the board, and its octaves.
+const PLANK_GRAIN_STRETCH: DVec2 = DVec2::new(2.0, 25.0);
+const PLANK_GRAIN_OCTAVES: u32 = 3;
+/// A board's tint between `a` and `b`: `offset + span * hash` (boards stay off both ends).
+const PLANK_TINT: (f64, f64) = (0.25, 0.5);
+/// The grain's brightness factor: `offset + span * fbm`, i.e. 0.8-1.2.
+const PLANK_GRAIN_SHADE: (f64, f64) = (0.8, 0.4);
+/// Mosaic disc: its centre in cell units, `offset + span * hash` per axis (kept off the
+/// cell's edge), and its radius the same way.
+const MOSAIC_CENTRE: (f64, f64) = (0.3, 0.4);
+const MOSAIC_RADIUS: (f64, f64) = (0.15, 0.2);
+/// Hash salts of a mosaic cell's draws (distinct, so the draws are independent).
+const MOSAIC_SALT_CELL: u64 = 1;
+const MOSAIC_SALT_DISC: u64 = 2;
+const MOSAIC_SALT_CENTRE_X: u64 = 3;
+const MOSAIC_SALT_CENTRE_Y: u64 = 4;
+const MOSAIC_SALT_RADIUS: u64 = 5;
 
 /// Width of the dark gap between floor boards, metres, and its shade.
 const PLANK_GAP: f64 = 0.006;
