@@ -458,31 +458,35 @@ struct ImagePair<'a> {
     height: usize,
 }
 
+/// The taps of the separable SSIM window around pixel `(px, py)` that fall inside the image
+/// (zero padding): `(qy * width + qx, g[dy] * g[dx])`, rows outer, columns inner.
+fn window_taps(px: usize, py: usize, width: usize, height: usize, g: &[f64; SSIM_WINDOW]) -> impl Iterator<Item = (usize, f64)> + '_ {
+    let r = SSIM_RADIUS as isize;
+    let rows = (-r..=r).filter_map(move |dy| {
+        let qy = py as isize + dy;
+        (0..height as isize).contains(&qy).then_some((dy, qy as usize))
+    });
+    rows.flat_map(move |(dy, qy)| {
+        (-r..=r).filter_map(move |dx| {
+            let qx = px as isize + dx;
+            (0..width as isize).contains(&qx).then(|| (qy * width + qx as usize, g[(dy + r) as usize] * g[(dx + r) as usize]))
+        })
+    })
+}
+
 /// SSIM statistics of one pixel and channel by a direct 2-D window sum with zero padding.
 /// Returns the SSIM value and its partials w.r.t. (μx, E[x²], E[xy]).
 fn ssim_pixel(im: &ImagePair, c: usize, px: usize, py: usize, g: &[f64; SSIM_WINDOW]) -> [f64; 4] {
     let ImagePair { x, y, width, height } = *im;
-    let r = SSIM_RADIUS as isize;
     let (mut mx, mut my, mut exx, mut eyy, mut exy) = (0.0, 0.0, 0.0, 0.0, 0.0);
-    for dy in -r..=r {
-        let qy = py as isize + dy;
-        if qy < 0 || qy >= height as isize {
-            continue;
-        }
-        for dx in -r..=r {
-            let qx = px as isize + dx;
-            if qx < 0 || qx >= width as isize {
-                continue;
-            }
-            let wgt = g[(dy + r) as usize] * g[(dx + r) as usize];
-            let q = 3 * (qy as usize * width + qx as usize) + c;
-            let (a, b) = (x[q], y[q]);
-            mx += wgt * a;
-            my += wgt * b;
-            exx += wgt * a * a;
-            eyy += wgt * b * b;
-            exy += wgt * a * b;
-        }
+    for (pixel, wgt) in window_taps(px, py, width, height, g) {
+        let q = 3 * pixel + c;
+        let (a, b) = (x[q], y[q]);
+        mx += wgt * a;
+        my += wgt * b;
+        exx += wgt * a * a;
+        eyy += wgt * b * b;
+        exy += wgt * a * b;
     }
     let (sxx, syy, sxy) = (exx - mx * mx, eyy - my * my, exy - mx * my);
     let a1 = 2.0 * mx * my + SSIM_C1;
@@ -516,7 +520,6 @@ pub fn loss_reference(
     let x = &render[..3 * n];
     let y = target_rgb;
     let g = ssim_window();
-    let r = SSIM_RADIUS as isize;
     let inv = 1.0 / (3 * n) as f64;
     let (w_l1, w_ssim, w_depth) = (cfg.l1_weight(), cfg.ssim_lambda as f64, cfg.lambda_depth as f64);
     let mut grad = vec![0.0f64; IMAGE_PLANES * n];
@@ -530,20 +533,9 @@ pub fn loss_reference(
                 // d SSIM_p / d x_q = W(q - p) (d_mu + 2 x_q d_exx + y_q d_exy), scattered over
                 // the window around p; dL/dSSIM_p = -w_ssim / (3 h w).
                 let scale = -w_ssim * inv;
-                for dy in -r..=r {
-                    let qy = py as isize + dy;
-                    if qy < 0 || qy >= h as isize {
-                        continue;
-                    }
-                    for dx in -r..=r {
-                        let qx = px as isize + dx;
-                        if qx < 0 || qx >= w as isize {
-                            continue;
-                        }
-                        let wgt = g[(dy + r) as usize] * g[(dx + r) as usize];
-                        let q = 3 * (qy as usize * w + qx as usize) + c;
-                        grad[q] += scale * wgt * (d_mu + 2.0 * x[q] * d_exx + y[q] * d_exy);
-                    }
+                for (pixel, wgt) in window_taps(px, py, w, h, &g) {
+                    let q = 3 * pixel + c;
+                    grad[q] += scale * wgt * (d_mu + 2.0 * x[q] * d_exx + y[q] * d_exy);
                 }
                 let p = 3 * (py * w + px) + c;
                 let diff = x[p] - y[p];
