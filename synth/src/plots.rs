@@ -357,12 +357,15 @@ pub struct Bar {
     pub t_range: Option<(f64, f64)>,
     /// (min, max) of the rotation values averaged into `r_deg`; `None`: no whisker.
     pub r_range: Option<(f64, f64)>,
+    /// The (translation, rotation) values averaged into the bar, one dot each (e.g. one per
+    /// seed); empty: none drawn.
+    pub points: Vec<(f64, f64)>,
 }
 
 impl Bar {
     /// A bar without whiskers.
     pub fn new(label: impl Into<String>, t_cm: f64, r_deg: f64) -> Bar {
-        Bar { label: label.into(), t_cm, r_deg, t_range: None, r_range: None }
+        Bar { label: label.into(), t_cm, r_deg, t_range: None, r_range: None, points: Vec::new() }
     }
 
     /// Panel `k`'s value (0: translation, 1: rotation), non-finite drawn as 0, and its range.
@@ -371,13 +374,34 @@ impl Bar {
         let finite = |x: f64| if x.is_finite() { x } else { 0.0 };
         (finite(v), range.map(|(lo, hi)| (finite(lo), finite(hi))))
     }
+
+    /// Panel `k`'s dots: (x within the bar's slot, 0 to 1; value), spread evenly across the
+    /// middle of the slot so that equal values stay apart.
+    fn panel_points(&self, k: usize) -> Vec<(f64, f64)> {
+        let n = self.points.len();
+        self.points
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| if k == 0 { p.0.is_finite() } else { p.1.is_finite() })
+            .map(|(j, p)| {
+                let x = if n < 2 { 0.5 } else { 0.5 - POINT_SPREAD_HALF_SLOT + 2.0 * POINT_SPREAD_HALF_SLOT * j as f64 / (n - 1) as f64 };
+                (x, if k == 0 { p.0 } else { p.1 })
+            })
+            .collect()
+    }
 }
 
 /// Half the width of a whisker's caps, as a fraction of a bar's slot.
 const WHISKER_CAP_HALF_SLOT: f64 = 0.15;
+/// Half the width over which a bar's dots are spread, as a fraction of its slot (inside the
+/// bar, which leaves `BAR_GAP_PX` on each side).
+const POINT_SPREAD_HALF_SLOT: f64 = 0.3;
+/// Radius of a bar's dots (px).
+const POINT_RADIUS_PX: i32 = 4;
 
 /// Two bar panels, translation (cm) and rotation (deg), one bar per entry of `bars`, e.g. an
-/// ablation table; labels are drawn under the bars, a bar's range (if any) as a black whisker.
+/// ablation table; labels are drawn under the bars, a bar's range (if any) as a black whisker,
+/// its points (if any) as black dots.
 pub fn bar_pairs_png(path: &Path, title: &str, bars: &[Bar]) -> Result<()> {
     if bars.is_empty() {
         bail!("{}: no rows to plot", path.display());
@@ -426,6 +450,10 @@ fn draw_bar_panel(panel: &DrawingArea<BitMapBackend<'_>, Shift>, unit: &str, bar
         let (x, half) = (i as f64 + 0.5, WHISKER_CAP_HALF_SLOT);
         let lines = [vec![(x, lo), (x, hi)], vec![(x - half, lo), (x + half, lo)], vec![(x - half, hi), (x + half, hi)]];
         chart.draw_series(lines.into_iter().map(|l| PathElement::new(l, BLACK.stroke_width(2)))).map_err(plot_err)?;
+    }
+    for (i, bar) in bars.iter().enumerate() {
+        let dots = bar.panel_points(k).into_iter().map(|(x, v)| Circle::new((i as f64 + x, v.clamp(0.0, top)), POINT_RADIUS_PX, BLACK.filled()));
+        chart.draw_series(dots).map_err(plot_err)?;
     }
     Ok(())
 }
@@ -532,5 +560,38 @@ mod tests {
         let fill1 = rows_of(&img, (l1 + r1) / 2, [r, g, b]);
         let bar1 = *fill1.first().unwrap()..*fill1.last().unwrap();
         assert!(rows_of(&img, (l1 + r1) / 2, [0, 0, 0]).iter().all(|y| !bar1.contains(y) && !(bar_top..bar1.start).contains(y)), "a whisker on the bar without a range");
+    }
+
+    #[test]
+    fn a_bars_points_are_dots_at_their_values_left_to_right() {
+        let dir = std::env::temp_dir().join(format!("grloc-points-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        // One bar of 10 with dots at 4 and 8 (inside the bar, so black on the bar's colour).
+        let bars = [Bar { points: vec![(4.0, 1.0), (8.0, 1.5)], ..Bar::new("seeds", 10.0, 2.0) }];
+        let path = dir.join("points.png");
+        bar_pairs_png(&path, "points", &bars).unwrap();
+        let img = image::open(&path).unwrap().to_rgb8();
+        std::fs::remove_dir_all(&dir).ok();
+        let (left, right) = bar_columns(&img, 0);
+        let RGBColor(r, g, b) = colour(0);
+        let fill = rows_of(&img, left + 1, [r, g, b]);
+        let (bar_top, baseline) = (*fill.first().unwrap(), *fill.last().unwrap());
+        let px_per_unit = (baseline - bar_top + 1) as f64 / 10.0;
+        // Each dot: the black pixels inside the bar, grouped by column runs.
+        let black: Vec<(u32, u32)> = (left..=right)
+            .flat_map(|x| ((bar_top + 2)..baseline.saturating_sub(2)).map(move |y| (x, y)))
+            .filter(|&(x, y)| img.get_pixel(x, y).0 == [0, 0, 0])
+            .collect();
+        let mid = (left + right) / 2;
+        let centre = |side: &dyn Fn(u32) -> bool| {
+            let px: Vec<&(u32, u32)> = black.iter().filter(|(x, _)| side(*x)).collect();
+            assert!(!px.is_empty(), "no dot on that side: {black:?}");
+            let (sx, sy) = px.iter().fold((0.0, 0.0), |a, (x, y)| (a.0 + *x as f64, a.1 + *y as f64));
+            (sx / px.len() as f64, (baseline as f64 - sy / px.len() as f64) / px_per_unit)
+        };
+        let (x0, v0) = centre(&|x| x < mid);
+        let (x1, v1) = centre(&|x| x > mid);
+        assert!((v0 - 4.0).abs() < 0.2 && (v1 - 8.0).abs() < 0.2, "dots at {v0} and {v1}, want 4 and 8");
+        assert!(x0 < x1, "the first point is not left of the second");
     }
 }

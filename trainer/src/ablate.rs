@@ -97,15 +97,22 @@ impl Spread {
 }
 
 impl Row {
-    /// The row's bar in `ablation.png`; a seed mean's whiskers span its seeds' medians.
-    fn bar(&self) -> Bar {
+    /// The row's bar in `ablation.png`. A seed mean's label carries its seed count, its
+    /// whiskers span its seeds' medians and its dots are those medians (the rows of `seeds`
+    /// under its label).
+    fn bar(&self, seeds: &[Row]) -> Bar {
         let spread = self.spread.as_ref().filter(|s| s.seeds > 1);
+        let points = match spread {
+            Some(_) => seeds.iter().filter(|r| r.label == self.label && r.seed.is_some()).map(|r| (r.median_t_cm, r.median_r_deg)).collect(),
+            None => Vec::new(),
+        };
         Bar {
-            label: self.label.clone(),
+            label: spread.map_or_else(|| self.label.clone(), |s| format!("{} ({})", self.label, s.seeds)),
             t_cm: self.median_t_cm,
             r_deg: self.median_r_deg,
             t_range: spread.map(|s| (s.min_t_cm, s.max_t_cm)),
             r_range: spread.map(|s| (s.min_r_deg, s.max_r_deg)),
+            points,
         }
     }
 }
@@ -309,9 +316,9 @@ fn write_outputs(dir: &std::path::Path, rows: &[Row]) -> Result<()> {
     let table = Table { rows, seed_means: if multi { seed_means(rows) } else { Vec::new() } };
     crate::write_file(&dir.join("ablation.json"), serde_json::to_string_pretty(&table)?.as_bytes())?;
     let plotted = if multi { table.seed_means.clone() } else { rows.to_vec() };
-    let bars: Vec<Bar> = plotted.iter().map(Row::bar).collect();
+    let bars: Vec<Bar> = plotted.iter().map(|r| r.bar(rows)).collect();
     let png: PathBuf = dir.join("ablation.png");
-    let title = if multi { "ablation: median error (bar: mean over seeds, whisker: their range)" } else { "ablation: median error" };
+    let title = if multi { "ablation: median error (bar: mean over (n) seeds, dots: each seed, whisker: their range)" } else { "ablation: median error" };
     synth::plots::bar_pairs_png(&png, title, &bars)?;
     println!("wrote {}, ablation.json, ablation.png", dir.join("ablation.md").display());
     Ok(())
@@ -357,10 +364,14 @@ mod tests {
         let md_one = table_markdown(&with_one);
         assert!(md_one.contains("| Share | 1 | 90.00/15.00 |") && !md_one.contains("| Share | mean of 1 |"), "{md_one}");
         assert!(md_one.contains("| GRLoc | mean of 3 |"), "{md_one}");
-        // The plotted bar of a seed mean carries its seeds' range; a per-seed row has none.
-        assert_eq!(means[1].bar().t_range, Some((81.3, 105.3)));
-        assert_eq!(means[1].bar().r_range, Some((13.82, 17.94)));
-        assert_eq!(rows[0].bar(), Bar::new("APR", 161.8, 88.86));
+        // The plotted bar of a seed mean carries its seed count, its seeds' range and each
+        // seed's medians; a per-seed row has none of them.
+        let grloc = means[1].bar(&rows);
+        assert_eq!(grloc.label, "GRLoc (3)");
+        assert_eq!(grloc.t_range, Some((81.3, 105.3)));
+        assert_eq!(grloc.r_range, Some((13.82, 17.94)));
+        assert_eq!(grloc.points, [(100.9, 17.94), (81.3, 13.82), (105.3, 16.57)]);
+        assert_eq!(rows[0].bar(&rows), Bar::new("APR", 161.8, 88.86));
     }
 
     #[test]
