@@ -306,8 +306,9 @@ pub fn scatter_png(path: &Path, title: &str, x_label: &str, y_label: &str, serie
     })
 }
 
-/// Size of a bar-chart PNG (two panels side by side).
-pub const BAR_SIZE: (u32, u32) = (1200, 500);
+/// Size of a bar-chart PNG (two panels side by side; 700 px a panel leaves eight labels such
+/// as `W/o point (5)` room under their bars).
+pub const BAR_SIZE: (u32, u32) = (1400, 500);
 /// Gap on each side of a bar, pixels.
 const BAR_GAP_PX: u32 = 8;
 
