@@ -24,6 +24,11 @@ const WG_SIZE: u32 = 256u;
 // Pixels each loss-kernel thread blurs along its pass's direction (loss_*.wgsl): each input
 // pixel of the run's window is then loaded once for all of them.
 const LOSS_RUN: u32 = 4u;
+// The rasterizer's output image, planar in units of h * w floats: rgb [h][w][3] in planes
+// 0-2, alpha in plane 3, expected depth in plane 4 (the loss gradient has the same layout).
+const OUTPUT_PLANES: u32 = 5u;
+const ALPHA_PLANE: u32 = 3u;
+const DEPTH_PLANE: u32 = 4u;
 // Key bits consumed per radix-sort pass and the resulting bucket count.
 const RADIX_BITS: u32 = 4u;
 const RADIX_BUCKETS: u32 = 16u;

@@ -32,16 +32,16 @@ fn grad_pixel(i: u32, n: u32, p: Partials) {
     grad[3u * i] = g.x;
     grad[3u * i + 1u] = g.y;
     grad[3u * i + 2u] = g.z;
-    grad[3u * n + i] = 0.0;
+    grad[ALPHA_PLANE * n + i] = 0.0;
     var gd = 0.0;
     let valid = terms[3];
     if params.has_depth != 0u && valid > 0.0 {
         let dt = target_depth[i];
         if dt > 0.0 {
-            gd = params.lambda_depth * sign(render[4u * n + i] - dt) / valid;
+            gd = params.lambda_depth * sign(render[DEPTH_PLANE * n + i] - dt) / valid;
         }
     }
-    grad[4u * n + i] = gd;
+    grad[DEPTH_PLANE * n + i] = gd;
 }
 
 @compute @workgroup_size(WG_SIZE)

@@ -65,7 +65,7 @@ fn ssim_pixel(i: u32, n: u32, m: Moments) -> vec4<f32> {
     if params.has_depth != 0u {
         let dt = target_depth[i];
         if dt > 0.0 {
-            acc.z = abs(render[4u * n + i] - dt);
+            acc.z = abs(render[DEPTH_PLANE * n + i] - dt);
             acc.w = 1.0;
         }
     }

@@ -18,7 +18,10 @@
 // Per workgroup: d/d w2c rows 0..2 as (R row | t) x 3 = 12 values.
 @group(0) @binding(10) var<storage, read_write> v_w2c_partials: array<f32>; // [workgroups][12]
 
+// Projected-space gradient values per Gaussian (splat::backward::V_PROJECTED_STRIDE).
 const V_STRIDE: u32 = 10u;
+// Values per workgroup in v_w2c_partials (splat::backward::POSE_PARTIAL_STRIDE).
+const POSE_PARTIAL_STRIDE: u32 = 12u;
 
 var<workgroup> wg_pose: array<array<vec4<f32>, 3>, WG_SIZE>;
 
@@ -164,10 +167,11 @@ fn project_bwd(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
     if lid == 0u {
         let total = wg_pose[0];
         for (var row = 0u; row < 3u; row++) {
-            v_w2c_partials[block * 12u + 4u * row] = total[row].x;
-            v_w2c_partials[block * 12u + 4u * row + 1u] = total[row].y;
-            v_w2c_partials[block * 12u + 4u * row + 2u] = total[row].z;
-            v_w2c_partials[block * 12u + 4u * row + 3u] = total[row].w;
+            let at = block * POSE_PARTIAL_STRIDE + 4u * row;
+            v_w2c_partials[at] = total[row].x;
+            v_w2c_partials[at + 1u] = total[row].y;
+            v_w2c_partials[at + 2u] = total[row].z;
+            v_w2c_partials[at + 3u] = total[row].w;
         }
     }
 }

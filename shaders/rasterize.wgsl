@@ -90,8 +90,8 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id
         out_image[3u * p + 1u] = color.y;
         out_image[3u * p + 2u] = color.z;
         let alpha = 1.0 - transmittance;
-        out_image[3u * hw + p] = alpha;
-        out_image[4u * hw + p] = select(0.0, depth_acc / alpha, alpha > 0.0);
+        out_image[ALPHA_PLANE * hw + p] = alpha;
+        out_image[DEPTH_PLANE * hw + p] = select(0.0, depth_acc / alpha, alpha > 0.0);
         out_last[p] = last;
         out_final_t[p] = transmittance;
     }

@@ -107,12 +107,12 @@ fn rasterize_bwd(@builtin(workgroup_id) wid: vec3<u32>,
         t_final = out_final_t[p];
         v_rgb = vec3<f32>(v_image[3u * p], v_image[3u * p + 1u], v_image[3u * p + 2u]);
         let alpha = 1.0 - t_final;
-        let v_depth = v_image[4u * hw + p];
-        v_alpha_out = v_image[3u * hw + p];
+        let v_depth = v_image[DEPTH_PLANE * hw + p];
+        v_alpha_out = v_image[ALPHA_PLANE * hw + p];
         if alpha > 0.0 {
             // depth = num / alpha: d/d num = v / alpha, d/d alpha = -v depth / alpha.
             v_depth_num = v_depth / alpha;
-            v_alpha_out -= v_depth * out_image[4u * hw + p] / alpha;
+            v_alpha_out -= v_depth * out_image[DEPTH_PLANE * hw + p] / alpha;
         }
         atomicMax(&wg_max_last, last);
     }

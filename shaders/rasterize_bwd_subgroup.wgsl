@@ -157,12 +157,12 @@ fn pixel_in(pix: vec2<u32>) -> PixelIn {
         px.t_final = out_final_t[p];
         px.v_rgb = vec3<f32>(v_image[3u * p], v_image[3u * p + 1u], v_image[3u * p + 2u]);
         let alpha = 1.0 - px.t_final;
-        let v_depth = v_image[4u * hw + p];
-        px.v_alpha_out = v_image[3u * hw + p];
+        let v_depth = v_image[DEPTH_PLANE * hw + p];
+        px.v_alpha_out = v_image[ALPHA_PLANE * hw + p];
         if alpha > 0.0 {
             // depth = num / alpha: d/d num = v / alpha, d/d alpha = -v depth / alpha.
             px.v_depth_num = v_depth / alpha;
-            px.v_alpha_out -= v_depth * out_image[4u * hw + p] / alpha;
+            px.v_alpha_out -= v_depth * out_image[DEPTH_PLANE * hw + p] / alpha;
         }
     }
     px.v_bg = dot(px.v_rgb, camera.background);

@@ -71,8 +71,8 @@ fn write_pixel(pix: vec2<u32>, s: Pixel) {
     out_image[3u * p + 1u] = color.y;
     out_image[3u * p + 2u] = color.z;
     let alpha = 1.0 - s.transmittance;
-    out_image[3u * hw + p] = alpha;
-    out_image[4u * hw + p] = select(0.0, s.depth_acc / alpha, alpha > 0.0);
+    out_image[ALPHA_PLANE * hw + p] = alpha;
+    out_image[DEPTH_PLANE * hw + p] = select(0.0, s.depth_acc / alpha, alpha > 0.0);
     out_last[p] = s.last;
     out_final_t[p] = s.transmittance;
 }

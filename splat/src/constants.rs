@@ -37,6 +37,11 @@ pub const WG_SIZE: u32 = 256;
 pub const LOSS_RUN: u32 = 4;
 /// Values each thread of `grad_abs_max.wgsl` reads: one workgroup atomic per this many.
 pub const ABS_MAX_RUN: u32 = 16;
+/// The rasterizer's output image (and the loss gradient w.r.t. it), planar in units of
+/// `h * w` floats: rgb `[h][w][3]` in planes 0-2, alpha in plane 3, expected depth in plane 4.
+pub const OUTPUT_PLANES: u32 = 5;
+pub const ALPHA_PLANE: u32 = 3;
+pub const DEPTH_PLANE: u32 = 4;
 /// Key bits per radix-sort pass, and the bucket count that follows.
 pub const RADIX_BITS: u32 = 4;
 pub const RADIX_BUCKETS: u32 = 1 << RADIX_BITS;

@@ -49,7 +49,7 @@ fn a_wrong_binding_declaration_is_caught() {
 #[test]
 fn shader_constants_match_rust() {
     let f = |name: &str| common_constant(name).unwrap_or_else(|| panic!("{name} missing in common.wgsl"));
-    let pairs: [(&str, f64); 15] = [
+    let pairs: [(&str, f64); 18] = [
         ("TILE_SIZE", c::TILE_SIZE as f64),
         ("EPS2D", c::EPS2D as f64),
         ("SIGMA_EXTENT", c::SIGMA_EXTENT as f64),
@@ -65,6 +65,9 @@ fn shader_constants_match_rust() {
         ("RADIX_BUCKETS", c::RADIX_BUCKETS as f64),
         ("RADIUS_BITS", c::RADIUS_BITS as f64),
         ("RADIUS_MAX", c::RADIUS_MAX as f64),
+        ("OUTPUT_PLANES", c::OUTPUT_PLANES as f64),
+        ("ALPHA_PLANE", c::ALPHA_PLANE as f64),
+        ("DEPTH_PLANE", c::DEPTH_PLANE as f64),
     ];
     for (name, rust) in pairs {
         assert_eq!(f(name) as f32, rust as f32, "{name}: shader vs splat::constants");
@@ -97,6 +100,12 @@ fn kernel_local_constants_match_rust() {
     assert_eq!(get(&splat::backward::GRAD_ABS_MAX, "ABS_MAX_RUN") as u32, c::ABS_MAX_RUN);
     assert_eq!(get(&splat::backward::FIXED_TO_FLOAT, "FIXED_FRACTION_BITS") as i32, splat::fixed_point::FIXED_FRACTION_BITS);
     assert_eq!(get(&splat::backward::FIXED_TO_FLOAT, "FIXED_SHIFT_LIMIT") as i32, splat::fixed_point::FIXED_SHIFT_LIMIT);
+    // The backward kernels' strides of the gradient buffers the host reads and clears.
+    use splat::backward::{POSE_PARTIAL_STRIDE, PROJECT_BWD, RASTERIZE_BWD, RASTERIZE_BWD_SUBGROUP, SH_BWD, V_PROJECTED_STRIDE};
+    for spec in [&PROJECT_BWD, &SH_BWD, &RASTERIZE_BWD, &RASTERIZE_BWD_SUBGROUP] {
+        assert_eq!(get(spec, "V_STRIDE") as usize, V_PROJECTED_STRIDE, "{}", spec.file);
+    }
+    assert_eq!(get(&PROJECT_BWD, "POSE_PARTIAL_STRIDE") as usize, POSE_PARTIAL_STRIDE);
     for spec in [&splat::gpu::kernels::RASTERIZE_SUBGROUP, &splat::backward::RASTERIZE_BWD_SUBGROUP] {
         assert_eq!(get(spec, "SG_BATCH") as u32, splat::gpu::SUBGROUP_WALK_BATCH, "{}", spec.file);
     }

@@ -56,8 +56,10 @@ pub const SSIM_LAMBDA: f32 = 0.2;
 /// by the scene size, a different quantity.
 pub const DEPTH_LAMBDA: f32 = 0.5;
 /// Float planes of the rasterizer's output image and of the gradient: rgb (3), alpha, depth
-/// (as `OUTPUT_PLANES` in `splat::render`).
-pub const IMAGE_PLANES: usize = 5;
+/// ([`crate::constants::OUTPUT_PLANES`]).
+pub const IMAGE_PLANES: usize = crate::constants::OUTPUT_PLANES as usize;
+/// The depth plane's offset in `h * w` floats ([`crate::constants::DEPTH_PLANE`]).
+const DEPTH_OFFSET: usize = crate::constants::DEPTH_PLANE as usize;
 /// Planes of the blurred SSIM moments: 5 moments x 3 channels.
 const MOMENT_PLANES: u64 = 15;
 /// Planes of the SSIM partials: 3 partials x 3 channels.
@@ -547,7 +549,7 @@ pub fn loss_reference(
     let (mut depth_sum, mut valid) = (0.0, 0u64);
     if let Some(td) = target_depth {
         assert_eq!(td.len(), n, "target depth is [h][w]");
-        let d = &render[4 * n..5 * n];
+        let d = &render[DEPTH_OFFSET * n..(DEPTH_OFFSET + 1) * n];
         for p in 0..n {
             if td[p] > 0.0 {
                 depth_sum += (d[p] - td[p]).abs();
@@ -556,7 +558,7 @@ pub fn loss_reference(
         }
         for p in 0..n {
             if td[p] > 0.0 {
-                grad[4 * n + p] = w_depth * sign(d[p] - td[p]) / valid as f64;
+                grad[DEPTH_OFFSET * n + p] = w_depth * sign(d[p] - td[p]) / valid as f64;
             }
         }
     }

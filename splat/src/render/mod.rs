@@ -18,7 +18,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use crate::camera::Camera;
-use crate::constants::{TILE_SIZE, WG_SIZE};
+use crate::constants::{ALPHA_PLANE, DEPTH_PLANE, TILE_SIZE, WG_SIZE};
 use crate::gaussians::{join_rows, sh_band_floats, split_rows, Gaussians, SH_REST_BANDS};
 use crate::gpu::uniforms::{tile_count, CameraUniform, IsectParams};
 use crate::gpu::{buffers, grid, kernels::Kernels, GpuContext, GpuError, MAX_WORKGROUPS_PER_DIM};
@@ -29,8 +29,8 @@ use sort::{SortDispatch, SortPlan};
 const PROJECTED_BYTES: u64 = 32;
 /// Bytes of one colour (vec4<f32>).
 const COLOR_BYTES: u64 = 16;
-/// Float planes of the output image: rgb (3), alpha, depth.
-pub(crate) const OUTPUT_PLANES: u64 = 5;
+/// Float planes of the output image ([`crate::constants::OUTPUT_PLANES`]), as a byte-size factor.
+pub(crate) const OUTPUT_PLANES: u64 = crate::constants::OUTPUT_PLANES as u64;
 /// Depth keys are full f32 bit patterns.
 const DEPTH_KEY_BITS: u32 = 32;
 /// Byte offsets in the indirect-dispatch buffer written by `isect_args.wgsl`: one grid for
@@ -713,13 +713,14 @@ impl Renderer {
         let bytes = buffers::map_read(ctx, &frame.staging, image_bytes + 16);
         let floats: &[f32] = bytemuck::cast_slice(&bytes[..image_bytes as usize]);
         let info: [u32; 4] = bytemuck::pod_read_unaligned(&bytes[image_bytes as usize..]);
-        let hw = hw as usize;
+        // Start of plane `k` (rgb is planes 0-2, interleaved).
+        let plane = |k: u32| k as usize * hw as usize;
         let out = RenderOutput {
             width: frame.width,
             height: frame.height,
-            rgb: floats[..3 * hw].to_vec(),
-            alpha: floats[3 * hw..4 * hw].to_vec(),
-            depth: floats[4 * hw..5 * hw].to_vec(),
+            rgb: floats[..plane(ALPHA_PLANE)].to_vec(),
+            alpha: floats[plane(ALPHA_PLANE)..plane(ALPHA_PLANE + 1)].to_vec(),
+            depth: floats[plane(DEPTH_PLANE)..plane(DEPTH_PLANE + 1)].to_vec(),
         };
         if let Some(t) = times {
             t.readback = start.elapsed();
