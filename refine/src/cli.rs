@@ -323,41 +323,73 @@ fn write_report(
     seconds: f64,
 ) -> Result<()> {
     let (before, after) = (poses.errors(), refined.errors());
-    let label = match args.mode {
-        Mode::Matcher if !args.no_coarse && args.coarse != args.matcher => format!("refined (matcher, {:?} + {:?})", args.matcher, args.coarse).to_lowercase(),
-        Mode::Matcher => format!("refined (matcher, {:?})", args.matcher).to_lowercase(),
-        Mode::Photometric => "refined (photometric)".to_string(),
-    };
-    let secs: Vec<f64> = results.iter().map(|o| o.seconds).collect();
-    let mean = secs.iter().sum::<f64>() / secs.len().max(1) as f64;
-    let median = synth::poses::median(&secs);
-    let summary = Summary {
-        mode: args.mode,
-        matcher: args.matcher,
-        poses: results.len(),
-        kept_initial: results.iter().filter(|d| d.kept_initial).count(),
-        before: (!before.is_empty()).then(|| summarize(&before)),
-        after: (!after.is_empty()).then(|| summarize(&after)),
-        seconds_per_query_mean: mean,
-        seconds_per_query_median: median,
-        adapter,
-    };
-    println!(
-        "{} poses refined ({seconds:.1} s this run, {mean:.2} s per query, median {median:.2} s); {} kept their initial pose",
-        summary.poses, summary.kept_initial
-    );
-    if let (Some(b), Some(a)) = (&summary.before, &summary.after) {
-        print!("{}", format_table(&[("initial", b), (label.as_str(), a)]));
-    } else {
-        println!("(no ground truth: no error table)");
-    }
+    let label = method_label(args);
+    let summary = Summary::new(args, &before, &after, results, adapter);
+    summary.print(&label, seconds);
     println!("wrote {}", args.out.display());
     let dir = report_dir(args);
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     if !before.is_empty() {
         synth::plots::error_cdf_png(&dir.join("error_cdf.png"), "pose error CDF", &[("initial", before), (label.as_str(), after)])?;
     }
-    for (entry, start) in refined.poses.iter().zip(&poses.poses).take(args.examples) {
+    write_examples(&dir, args.examples, refiner, dataset, poses, refined)?;
+    let text = serde_json::to_string_pretty(&summary)?;
+    splat::output::write_atomic(&dir.join("summary.json"), |tmp| Ok(std::fs::write(tmp, text.as_bytes())?))?;
+    println!("report in {}", dir.display());
+    Ok(())
+}
+
+/// The refined poses' name in the table and the CDF: the mode and its matchers.
+fn method_label(args: &Args) -> String {
+    match args.mode {
+        Mode::Matcher if !args.no_coarse && args.coarse != args.matcher => format!("refined (matcher, {:?} + {:?})", args.matcher, args.coarse).to_lowercase(),
+        Mode::Matcher => format!("refined (matcher, {:?})", args.matcher).to_lowercase(),
+        Mode::Photometric => "refined (photometric)".to_string(),
+    }
+}
+
+impl Summary {
+    /// `before`, `after`: the initial and refined poses' errors (empty without ground truth).
+    fn new(args: &Args, before: &[(f64, f64)], after: &[(f64, f64)], results: &[Done], adapter: String) -> Self {
+        let secs: Vec<f64> = results.iter().map(|o| o.seconds).collect();
+        Summary {
+            mode: args.mode,
+            matcher: args.matcher,
+            poses: results.len(),
+            kept_initial: results.iter().filter(|d| d.kept_initial).count(),
+            before: (!before.is_empty()).then(|| summarize(before)),
+            after: (!after.is_empty()).then(|| summarize(after)),
+            seconds_per_query_mean: secs.iter().sum::<f64>() / secs.len().max(1) as f64,
+            seconds_per_query_median: synth::poses::median(&secs),
+            adapter,
+        }
+    }
+
+    /// The run's line and, with ground truth, the before/after table.
+    fn print(&self, label: &str, seconds: f64) {
+        println!(
+            "{} poses refined ({seconds:.1} s this run, {:.2} s per query, median {:.2} s); {} kept their initial pose",
+            self.poses, self.seconds_per_query_mean, self.seconds_per_query_median, self.kept_initial
+        );
+        if let (Some(b), Some(a)) = (&self.before, &self.after) {
+            print!("{}", format_table(&[("initial", b), (label, a)]));
+        } else {
+            println!("(no ground truth: no error table)");
+        }
+    }
+}
+
+/// `example_{name}.png` for the first `count` poses: the query beside renders from its initial
+/// and its refined pose.
+fn write_examples(
+    dir: &std::path::Path,
+    count: usize,
+    refiner: &mut Refiner,
+    dataset: &synth::dataset::Dataset,
+    poses: &PosesFile,
+    refined: &PosesFile,
+) -> Result<()> {
+    for (entry, start) in refined.poses.iter().zip(&poses.poses).take(count) {
         let frame = dataset.frame(&entry.name).expect("checked by initial_poses");
         let query = frame.load_rgb()?;
         let init_c2w: DMat4 = clean_pose(&start.c2w);
@@ -366,8 +398,5 @@ fn write_report(
         let name: String = entry.name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' }).collect();
         splat::output::write_png(&dir.join(format!("example_{name}.png")), &strip(&query, &a, &b))?;
     }
-    let text = serde_json::to_string_pretty(&summary)?;
-    splat::output::write_atomic(&dir.join("summary.json"), |tmp| Ok(std::fs::write(tmp, text.as_bytes())?))?;
-    println!("report in {}", dir.display());
     Ok(())
 }
