@@ -101,62 +101,92 @@ pub fn dataset_points(ds: &Dataset, cfg: &InitConfig) -> Result<Vec<ColouredPoin
 /// Mean squared distance of each point to its `KNN_NEIGHBOURS` nearest others, on a uniform
 /// grid whose cell is about the mean spacing.
 pub fn mean_knn_dist2(points: &[DVec3]) -> Vec<f64> {
-    let n = points.len();
-    if n < 2 {
-        return vec![MIN_NEIGHBOUR_DIST2.max(1e-4); n];
+    if points.len() < 2 {
+        return vec![MIN_NEIGHBOUR_DIST2.max(LONE_POINT_DIST2); points.len()];
     }
-    let (lo, hi) = points.iter().fold((points[0], points[0]), |(lo, hi), p| (lo.min(*p), hi.max(*p)));
-    let extent = (hi - lo).max(DVec3::splat(1e-6));
-    // Scanned scenes are surfaces: a cell of about the mean spacing on the bounding box's
-    // (half) surface area holds a few points; the spacing along the longest side bounds it
-    // from below for line-like sets.
-    let area = extent.x * extent.y + extent.y * extent.z + extent.x * extent.z;
-    let cell = (area / n as f64).sqrt().max(extent.max_element() / n as f64) * 2.0;
-    let key = |p: DVec3| ((p - lo) / cell).floor().as_ivec3();
-    let mut grid: HashMap<glam::IVec3, Vec<u32>> = HashMap::new();
-    for (i, p) in points.iter().enumerate() {
-        grid.entry(key(*p)).or_default().push(i as u32);
-    }
+    let grid = PointGrid::new(points);
     use rayon::prelude::*;
-    points
-        .par_iter()
-        .enumerate()
-        .map(|(i, p)| {
-            let c = key(*p);
-            let mut best = [f64::INFINITY; KNN_NEIGHBOURS];
-            // Widen the search until the k-th neighbour is provably inside it.
-            for radius in 1i32..=MAX_SEARCH_SHELLS {
-                for dz in -radius..=radius {
-                    for dy in -radius..=radius {
-                        for dx in -radius..=radius {
-                            let edge = dx.abs() == radius || dy.abs() == radius || dz.abs() == radius;
-                            if radius > 1 && !edge {
-                                continue;
-                            }
-                            let Some(cellpts) = grid.get(&(c + glam::IVec3::new(dx, dy, dz))) else { continue };
-                            for &j in cellpts {
-                                if j as usize == i {
-                                    continue;
-                                }
-                                let d2 = (points[j as usize] - *p).length_squared();
-                                if d2 < best[KNN_NEIGHBOURS - 1] {
-                                    best[KNN_NEIGHBOURS - 1] = d2;
-                                    best.sort_by(|a, b| a.total_cmp(b));
-                                }
-                            }
-                        }
-                    }
-                }
-                let searched = (radius as f64 - 1.0).max(0.0) * cell;
-                if best[KNN_NEIGHBOURS - 1] <= searched * searched {
-                    break;
-                }
-            }
+    (0..points.len())
+        .into_par_iter()
+        .map(|i| {
+            let best = grid.nearest(points, i);
             let found: Vec<f64> = best.iter().copied().filter(|d| d.is_finite()).collect();
-            let mean = if found.is_empty() { cell * cell } else { found.iter().sum::<f64>() / found.len() as f64 };
+            let mean = if found.is_empty() { grid.cell * grid.cell } else { found.iter().sum::<f64>() / found.len() as f64 };
             mean.max(MIN_NEIGHBOUR_DIST2)
         })
         .collect()
+}
+
+/// Squared neighbour distance given to a point with no others: (1 cm)^2.
+const LONE_POINT_DIST2: f64 = 1e-4;
+/// Smallest bounding-box side the grid divides (a flat or single-line set stays finite).
+const MIN_EXTENT: f64 = 1e-6;
+/// Grid cell in units of the estimated mean spacing: a few points per cell.
+const CELL_PER_SPACING: f64 = 2.0;
+
+/// The points binned on a uniform grid (indices per cell).
+struct PointGrid {
+    lo: DVec3,
+    cell: f64,
+    cells: HashMap<glam::IVec3, Vec<u32>>,
+}
+
+impl PointGrid {
+    fn new(points: &[DVec3]) -> Self {
+        let n = points.len();
+        let (lo, hi) = points.iter().fold((points[0], points[0]), |(lo, hi), p| (lo.min(*p), hi.max(*p)));
+        let extent = (hi - lo).max(DVec3::splat(MIN_EXTENT));
+        // Scanned scenes are surfaces: a cell of about the mean spacing on the bounding box's
+        // (half) surface area holds a few points; the spacing along the longest side bounds it
+        // from below for line-like sets.
+        let area = extent.x * extent.y + extent.y * extent.z + extent.x * extent.z;
+        let cell = (area / n as f64).sqrt().max(extent.max_element() / n as f64) * CELL_PER_SPACING;
+        let mut grid = PointGrid { lo, cell, cells: HashMap::new() };
+        for (i, p) in points.iter().enumerate() {
+            grid.cells.entry(grid.key(*p)).or_default().push(i as u32);
+        }
+        grid
+    }
+
+    fn key(&self, p: DVec3) -> glam::IVec3 {
+        ((p - self.lo) / self.cell).floor().as_ivec3()
+    }
+
+    /// The squared distances of point `i`'s `KNN_NEIGHBOURS` nearest others, ascending
+    /// (infinite where fewer lie within `MAX_SEARCH_SHELLS` cells). The search widens shell by
+    /// shell until the k-th neighbour is provably inside it.
+    fn nearest(&self, points: &[DVec3], i: usize) -> [f64; KNN_NEIGHBOURS] {
+        let (p, c) = (points[i], self.key(points[i]));
+        let mut best = [f64::INFINITY; KNN_NEIGHBOURS];
+        for radius in 1i32..=MAX_SEARCH_SHELLS {
+            for offset in shell(radius) {
+                let Some(cellpts) = self.cells.get(&(c + offset)) else { continue };
+                for &j in cellpts {
+                    if j as usize == i {
+                        continue;
+                    }
+                    let d2 = (points[j as usize] - p).length_squared();
+                    if d2 < best[KNN_NEIGHBOURS - 1] {
+                        best[KNN_NEIGHBOURS - 1] = d2;
+                        best.sort_by(|a, b| a.total_cmp(b));
+                    }
+                }
+            }
+            let searched = (radius as f64 - 1.0).max(0.0) * self.cell;
+            if best[KNN_NEIGHBOURS - 1] <= searched * searched {
+                break;
+            }
+        }
+        best
+    }
+}
+
+/// The cell offsets searched at `radius`: the whole 3x3x3 block at 1, then each cube's surface.
+fn shell(radius: i32) -> impl Iterator<Item = glam::IVec3> {
+    let span = move || -radius..=radius;
+    span()
+        .flat_map(move |dz| span().flat_map(move |dy| span().map(move |dx| glam::IVec3::new(dx, dy, dz))))
+        .filter(move |o| radius == 1 || o.abs().max_element() == radius)
 }
 
 /// Gaussians at the points (a random subset of at most `cfg.max_points`).
@@ -203,6 +233,23 @@ mod tests {
             all.sort_by(|a, b| a.total_cmp(b));
             let expected = all[..3].iter().sum::<f64>() / 3.0;
             assert!((d2[i] - expected).abs() < 1e-12, "point {i}: {} vs {expected}", d2[i]);
+        }
+    }
+
+    #[test]
+    fn knn_on_scattered_clusters_matches_brute_force() {
+        // Two dense clusters far apart and a few stragglers: the shells must widen for these.
+        use rand::Rng;
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        let mut pts: Vec<DVec3> = (0..300).map(|_| DVec3::new(rng.random(), rng.random(), rng.random()) * 0.2).collect();
+        pts.extend((0..300).map(|_| DVec3::new(5.0, 1.0, -2.0) + DVec3::new(rng.random(), rng.random(), rng.random()) * 0.05));
+        pts.extend([DVec3::new(2.0, 0.5, 3.0), DVec3::new(-3.0, 2.0, 0.0), DVec3::new(2.1, 0.4, 3.0)]);
+        let d2 = mean_knn_dist2(&pts);
+        for (i, p) in pts.iter().enumerate() {
+            let mut all: Vec<f64> = pts.iter().enumerate().filter(|(j, _)| *j != i).map(|(_, q)| (*q - *p).length_squared()).collect();
+            all.sort_by(|a, b| a.total_cmp(b));
+            let expected = (all[..KNN_NEIGHBOURS].iter().sum::<f64>() / KNN_NEIGHBOURS as f64).max(MIN_NEIGHBOUR_DIST2);
+            assert!((d2[i] - expected).abs() <= 1e-12 * expected.max(1.0), "point {i}: {} vs {expected}", d2[i]);
         }
     }
 
