@@ -157,54 +157,59 @@ pub fn run(renderer: &mut Renderer, cfg: &BenchConfig, mut progress: impl FnMut(
         let scene = renderer.upload(&g)?;
         for &(w, h) in &cfg.sizes {
             progress(&format!("{n} Gaussians at {w}x{h}"));
-            let cam = base.resized(w, h);
-            let opts = RenderOptions::default();
-            renderer.render(&scene, &cam, &opts)?; // warm-up, sizes the buffers
-            let mut frame = Vec::new();
-            for _ in 0..cfg.frames {
-                let start = Instant::now();
-                renderer.render(&scene, &cam, &opts)?;
-                frame.push(start.elapsed().as_secs_f64() * 1e3);
-            }
-            let mut per_stage: Vec<Vec<f64>> = vec![Vec::new(); Stage::ALL.len()];
-            let mut readback = Vec::new();
-            let mut intersections = 0;
-            for _ in 0..cfg.frames {
-                let (_, t) = renderer.render_profiled(&scene, &cam, &opts)?;
-                for (i, (_, d)) in t.stages.iter().enumerate() {
-                    per_stage[i].push(d.as_secs_f64() * 1e3);
-                }
-                readback.push(t.readback.as_secs_f64() * 1e3);
-                intersections = t.intersections;
-            }
-            // The per-pixel counts are the last band's: a banded frame has no total.
-            let bands = renderer.last_bands();
-            let stage_ms: Vec<(String, f64)> =
-                Stage::ALL.iter().zip(per_stage).map(|(s, v)| (s.name().to_string(), median(v))).collect();
-            let raster_ms = stage_ms.iter().find(|(s, _)| s == Stage::Rasterize.name()).map_or(f64::NAN, |s| s.1);
-            let (evaluations, gflops) = match bands {
-                1 => {
-                    let e: u64 = renderer.debug_last_counts().unwrap_or_default().iter().map(|&c| c as u64).sum();
-                    (e, e as f64 * FLOPS_PER_EVALUATION / (raster_ms * 1e-3) / 1e9)
-                }
-                _ => (0, f64::NAN),
-            };
-            cases.push(CaseResult {
-                width: w,
-                height: h,
-                gaussians: n,
-                intersections,
-                bands,
-                frame_ms: median(frame),
-                stage_ms,
-                readback_ms: median(readback),
-                evaluations,
-                rasterize_gflops: gflops,
-                rasterize_share_of_peak: gflops / fma,
-            });
+            cases.push(time_case(renderer, &scene, &base.resized(w, h), cfg.frames, fma)?);
         }
     }
     Ok(BenchReport { adapter: renderer.ctx.describe(), fma_peak_gflops: fma, copy, flops_per_evaluation: FLOPS_PER_EVALUATION, cases })
+}
+
+/// One case: `frames` whole frames timed end to end (after a warm-up that sizes the buffers),
+/// then `frames` profiled ones for the per-stage medians; the rasterizer's GFLOP/s is set
+/// against `fma_gflops`, the adapter's FMA peak.
+fn time_case(renderer: &mut Renderer, scene: &crate::render::GpuScene, cam: &crate::camera::Camera, frames: usize, fma_gflops: f64) -> anyhow::Result<CaseResult> {
+    let opts = RenderOptions::default();
+    renderer.render(scene, cam, &opts)?;
+    let mut frame = Vec::new();
+    for _ in 0..frames {
+        let start = Instant::now();
+        renderer.render(scene, cam, &opts)?;
+        frame.push(start.elapsed().as_secs_f64() * 1e3);
+    }
+    let mut per_stage: Vec<Vec<f64>> = vec![Vec::new(); Stage::ALL.len()];
+    let mut readback = Vec::new();
+    let mut intersections = 0;
+    for _ in 0..frames {
+        let (_, t) = renderer.render_profiled(scene, cam, &opts)?;
+        for (i, (_, d)) in t.stages.iter().enumerate() {
+            per_stage[i].push(d.as_secs_f64() * 1e3);
+        }
+        readback.push(t.readback.as_secs_f64() * 1e3);
+        intersections = t.intersections;
+    }
+    // The per-pixel counts are the last band's: a banded frame has no total.
+    let bands = renderer.last_bands();
+    let stage_ms: Vec<(String, f64)> = Stage::ALL.iter().zip(per_stage).map(|(s, v)| (s.name().to_string(), median(v))).collect();
+    let raster_ms = stage_ms.iter().find(|(s, _)| s == Stage::Rasterize.name()).map_or(f64::NAN, |s| s.1);
+    let (evaluations, gflops) = match bands {
+        1 => {
+            let e: u64 = renderer.debug_last_counts().unwrap_or_default().iter().map(|&c| c as u64).sum();
+            (e, e as f64 * FLOPS_PER_EVALUATION / (raster_ms * 1e-3) / 1e9)
+        }
+        _ => (0, f64::NAN),
+    };
+    Ok(CaseResult {
+        width: cam.width,
+        height: cam.height,
+        gaussians: scene.num_gaussians as usize,
+        intersections,
+        bands,
+        frame_ms: median(frame),
+        stage_ms,
+        readback_ms: median(readback),
+        evaluations,
+        rasterize_gflops: gflops,
+        rasterize_share_of_peak: gflops / fma_gflops,
+    })
 }
 
 /// The report as a Markdown table.
