@@ -362,14 +362,9 @@ impl TrainStepPlan {
             start.elapsed().as_secs_f64() * 1e3
         };
         let mut t = [0.0f64; TRAIN_STAGES.len()];
-        {
-            let mut enc = d.create_command_encoder(&Default::default());
-            renderer.encode_forward(&mut enc, &self.scene, cam, &RenderOptions::default())?;
-            let start = Instant::now();
-            q.submit([enc.finish()]);
-            renderer_wait(&d);
-            t[0] = start.elapsed().as_secs_f64() * 1e3;
-        }
+        let mut forward = Ok(());
+        t[0] = timed(&mut |enc| forward = renderer.encode_forward(enc, &self.scene, cam, &RenderOptions::default()).map(drop));
+        forward?;
         let renderer = &*renderer;
         let render_buf = &renderer.frame_buffers().expect("encoded").out_image;
         let bindings = self.loss.bind(&d, render_buf, &self.target, None, &self.v_image);
