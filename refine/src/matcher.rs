@@ -171,10 +171,13 @@ pub fn lk_track(from: &LkPyramid, to: &LkPyramid, p: [f32; 2], guess: [f32; 2], 
     let r = cfg.lk_half_window as isize;
     let top = from.levels.len().min(to.levels.len()) - 1;
     let mut d = [guess[0] / (1 << top) as f32, guess[1] / (1 << top) as f32];
+    let mut window = LkWindow::with_half_width(r);
     for level in (0..=top).rev() {
         let scale = 1.0 / (1 << level) as f32;
         let (x, y) = (p[0] * scale, p[1] * scale);
-        let window = LkWindow::new(&from.levels[level], &from.grads[level], x, y, r)?;
+        if !window.fill(&from.levels[level], &from.grads[level], x, y) {
+            return None;
+        }
         d = window.track(&to.levels[level], x, y, d, cfg)?;
         if level > 0 {
             d = [2.0 * d[0], 2.0 * d[1]];
@@ -198,19 +201,30 @@ struct LkWindow {
 }
 
 impl LkWindow {
-    /// The window of `t` (gradients `gx`, `gy`) around `(x, y)`; `None` where its structure
-    /// tensor is degenerate (a flat or one-directional patch).
-    fn new(t: &Gray, (gx, gy): &(Gray, Gray), x: f32, y: f32, r: isize) -> Option<Self> {
+    /// An empty window of half-width `r`, its buffers sized once so that every pyramid
+    /// level of a track reuses them.
+    fn with_half_width(r: isize) -> Self {
         let n = ((2 * r + 1) * (2 * r + 1)) as usize;
-        let (mut tpl, mut gxs, mut gys) = (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
+        let zeros = || Vec::with_capacity(n);
+        LkWindow { r, tpl: zeros(), gxs: zeros(), gys: zeros(), a: 0.0, b: 0.0, c: 0.0, det: 0.0 }
+    }
+
+    /// Fills the window from `t` (gradients `gx`, `gy`) around `(x, y)`; false where its
+    /// structure tensor is degenerate (a flat or one-directional patch).
+    fn fill(&mut self, t: &Gray, (gx, gy): &(Gray, Gray), x: f32, y: f32) -> bool {
+        let r = self.r;
+        let n = ((2 * r + 1) * (2 * r + 1)) as usize;
+        self.tpl.clear();
+        self.gxs.clear();
+        self.gys.clear();
         let (mut a, mut b, mut c) = (0.0f32, 0.0f32, 0.0f32);
         for dy in -r..=r {
             for dx in -r..=r {
                 let (sx, sy) = (x + dx as f32, y + dy as f32);
-                tpl.push(t.sample(sx, sy));
+                self.tpl.push(t.sample(sx, sy));
                 let (ix, iy) = (gx.sample(sx, sy), gy.sample(sx, sy));
-                gxs.push(ix);
-                gys.push(iy);
+                self.gxs.push(ix);
+                self.gys.push(iy);
                 a += ix * ix;
                 b += ix * iy;
                 c += iy * iy;
@@ -218,10 +232,8 @@ impl LkWindow {
         }
         let det = a * c - b * b;
         let min_eig = 0.5 * (a + c) - (0.25 * (a - c) * (a - c) + b * b).sqrt();
-        if det.abs() < LK_MIN_DET || min_eig / (n as f32) < LK_MIN_EIG_PER_PIXEL {
-            return None;
-        }
-        Some(LkWindow { r, tpl, gxs, gys, a, b, c, det })
+        (self.a, self.b, self.c, self.det) = (a, b, c, det);
+        !(det.abs() < LK_MIN_DET || min_eig / (n as f32) < LK_MIN_EIG_PER_PIXEL)
     }
 
     /// Gauss-Newton iterations of the displacement `d` of the window at `(x, y)` into `img`;
