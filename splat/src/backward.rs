@@ -180,19 +180,19 @@ impl Backward {
 
     /// The bind groups of one backward pass over `frame`.
     fn bind(&self, d: &wgpu::Device, frame: &FrameState, scene: &GpuScene, v_image: &wgpu::Buffer, grads: &Gradients) -> BackwardBinds {
-        let sorted_ids = &frame.isect_pairs[frame.tile_sort.result_index()].1;
+        let sorted_ids = &frame.buf.isect_pairs[frame.tile_sort.result_index()].1;
         let accum = grads.accumulator();
         let raster = self.rasterize_bwd.bind(
             d,
             &[
-                &frame.camera,
-                &frame.ranges,
+                &frame.buf.camera,
+                &frame.buf.ranges,
                 sorted_ids,
-                &frame.projected,
-                &frame.colors,
-                &frame.out_image,
-                &frame.out_last,
-                &frame.out_final_t,
+                &frame.buf.projected,
+                &frame.buf.colors,
+                &frame.buf.out_image,
+                &frame.buf.out_last,
+                &frame.buf.out_final_t,
                 v_image,
                 accum,
                 &grads.grad_max,
@@ -201,11 +201,11 @@ impl Backward {
         let project = self.project_bwd.bind(
             d,
             &[
-                &frame.camera,
+                &frame.buf.camera,
                 &scene.means,
                 &scene.log_scales,
                 &scene.quats,
-                &frame.projected,
+                &frame.buf.projected,
                 &grads.v_projected,
                 &grads.means,
                 &grads.log_scales,
@@ -217,7 +217,7 @@ impl Backward {
         let sh = self.sh_bwd.bind(
             d,
             &[
-                &frame.camera,
+                &frame.buf.camera,
                 &scene.means,
                 &scene.sh_dc,
                 &scene.sh_rest[0],

@@ -366,7 +366,7 @@ impl TrainStepPlan {
         t[0] = timed(&mut |enc| forward = renderer.encode_forward(enc, &self.scene, cam, &RenderOptions::default()).map(drop));
         forward?;
         let renderer = &*renderer;
-        let render_buf = &renderer.frame_buffers().expect("encoded").out_image;
+        let render_buf = &renderer.frame_buffers().expect("encoded").buf.out_image;
         let bindings = self.loss.bind(&d, render_buf, &self.target, None, &self.v_image);
         t[1] = timed(&mut |enc| {
             let mut pass = enc.begin_compute_pass(&Default::default());

@@ -152,7 +152,7 @@ fn view_order(views: usize, iters: u32, seed: u64) -> Vec<usize> {
 fn step_psnr(renderer: &Renderer, target_hw3: &[f32]) -> f64 {
     let frame = renderer.frame_buffers().expect("encoded");
     let rgb: Vec<f32> =
-        buffers::read_buffer::<f32>(&renderer.ctx, &frame.out_image, target_hw3.len()).into_iter().map(|v| v.clamp(0.0, 1.0)).collect();
+        buffers::read_buffer::<f32>(&renderer.ctx, &frame.buf.out_image, target_hw3.len()).into_iter().map(|v| v.clamp(0.0, 1.0)).collect();
     super::loss::psnr(&rgb, target_hw3)
 }
 
@@ -301,7 +301,7 @@ impl<'c> FitRun<'c> {
         renderer.encode_forward(&mut encoder, &model.scene, &view.camera, &opts)?;
         // The loss reads the frame's output buffer; bind it again only when the renderer
         // reallocated its frame buffers (new scene after a refine step, grown capacity).
-        let render_buf = &renderer.frame_buffers().expect("encoded").out_image;
+        let render_buf = &renderer.frame_buffers().expect("encoded").buf.out_image;
         if self.loss_bindings.as_ref().is_none_or(|(bound, _)| bound != render_buf) {
             let bindings = self.loss.bind(&d, render_buf, &self.target_rgb, self.target_depth.as_ref(), &self.v_image);
             self.loss_bindings = Some((render_buf.clone(), bindings));

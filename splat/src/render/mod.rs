@@ -189,26 +189,43 @@ pub(crate) struct FrameState {
     pub(crate) height: u32,
     pub(crate) isect_capacity: u32,
     pub(crate) n: u32,
-    pub(crate) camera: wgpu::Buffer,
-    pub(crate) projected: wgpu::Buffer,
-    pub(crate) colors: wgpu::Buffer,
-    /// Tiles per Gaussian, scanned in place into slot offsets (read by the kernels only).
-    pub(crate) _tile_offsets: wgpu::Buffer,
-    pub(crate) isect_info: wgpu::Buffer,
-    pub(crate) dispatch: wgpu::Buffer,
-    pub(crate) ranges: wgpu::Buffer,
-    pub(crate) out_image: wgpu::Buffer,
-    pub(crate) out_last: wgpu::Buffer,
-    pub(crate) out_final_t: wgpu::Buffer,
-    pub(crate) staging: wgpu::Buffer,
-    // Buffer pairs of the two sorts; the sorted result is pair `*_sort.result_index()`.
-    pub(crate) depth_pairs: [(wgpu::Buffer, wgpu::Buffer); 2],
-    pub(crate) isect_pairs: [(wgpu::Buffer, wgpu::Buffer); 2],
+    pub(crate) buf: FrameBuffers,
     pub(crate) depth_sort: SortPlan,
     pub(crate) tile_sort: SortPlan,
     pub(crate) count_scan: scan::ScanPlan,
     pub(crate) bind: FrameBindGroups,
-    pub(crate) _isect_params: wgpu::Buffer,
+}
+
+/// The buffers of one frame; the shapes are for `n` Gaussians, an `hw` = width x height image
+/// and `cap` tile-Gaussian intersections.
+pub(crate) struct FrameBuffers {
+    pub(crate) camera: wgpu::Buffer,
+    /// `[n]` projected splats, `PROJECTED_BYTES` each.
+    pub(crate) projected: wgpu::Buffer,
+    /// `[n]` view-dependent colours, `COLOR_BYTES` each.
+    pub(crate) colors: wgpu::Buffer,
+    /// `[n + 1]` tiles per Gaussian, scanned in place into slot offsets.
+    pub(crate) tile_offsets: wgpu::Buffer,
+    /// `[4]` u32: intersections to process, intersections wanted, overflow flag.
+    pub(crate) isect_info: wgpu::Buffer,
+    /// `[8]` u32: indirect grids of the per-intersection kernels and of the tile sort's blocks.
+    pub(crate) dispatch: wgpu::Buffer,
+    /// `[tiles]` (start, end) into the sorted intersection list.
+    pub(crate) ranges: wgpu::Buffer,
+    /// `OUTPUT_PLANES * hw` floats: RGB interleaved `[hw, 3]`, then the alpha and depth planes.
+    pub(crate) out_image: wgpu::Buffer,
+    /// `[hw]` entries of the pixel's tile range composited before it saturated (where the
+    /// backward pass starts).
+    pub(crate) out_last: wgpu::Buffer,
+    /// `[hw]` final transmittance per pixel.
+    pub(crate) out_final_t: wgpu::Buffer,
+    /// Read-back of `out_image` and `isect_info`.
+    pub(crate) staging: wgpu::Buffer,
+    // Buffer pairs of the two sorts, `[n]` and `[cap]` (keys, values); the sorted result is
+    // pair `*_sort.result_index()`.
+    pub(crate) depth_pairs: [(wgpu::Buffer, wgpu::Buffer); 2],
+    pub(crate) isect_pairs: [(wgpu::Buffer, wgpu::Buffer); 2],
+    isect_params: wgpu::Buffer,
 }
 
 pub(crate) struct FrameBindGroups {
@@ -226,107 +243,107 @@ fn tile_bits(tiles: u32) -> u32 {
     u32::BITS - tiles.saturating_sub(1).leading_zeros()
 }
 
-impl FrameState {
-    fn new(ctx: &GpuContext, k: &Kernels, scene: &GpuScene, width: u32, height: u32, isect_capacity: u32) -> Self {
-        let d = &ctx.device;
-        let n = scene.num_gaussians;
+impl FrameBuffers {
+    fn new(d: &wgpu::Device, n: u32, width: u32, height: u32, isect_capacity: u32) -> Self {
         let n64 = n as u64;
         let (tx, ty) = tile_count(width, height);
-        let tiles = tx * ty;
         let hw = width as u64 * height as u64;
         let cap = isect_capacity as u64;
-
-        let camera = buffers::uniform_init(d, "camera", &CameraUniform::new(&dummy_camera(width, height), 0, [0.0; 3], 0));
-        let projected = buffers::storage(d, "projected", n64 * PROJECTED_BYTES);
-        let colors = buffers::storage(d, "colors", n64 * COLOR_BYTES);
-        let counts = buffers::storage(d, "tile_counts", (n64 + 1) * 4);
-        let isect_info = buffers::storage(d, "isect_info", 16);
-        let dispatch = buffers::storage_with(d, "isect_dispatch", 32, wgpu::BufferUsages::INDIRECT);
-        let ranges = buffers::storage(d, "tile_ranges", tiles as u64 * 8);
-        let out_image = buffers::storage(d, "out_image", hw * OUTPUT_PLANES * 4);
-        let out_last = buffers::storage(d, "out_last", hw * 4);
-        let out_final_t = buffers::storage(d, "out_final_t", hw * 4);
-        let staging = buffers::staging(d, "frame_staging", hw * OUTPUT_PLANES * 4 + 16);
         let pair = |label: &str, len: u64| (buffers::storage(d, label, len * 4), buffers::storage(d, label, len * 4));
-        let depth_pairs = [pair("depth_keys", n64), pair("depth_keys_b", n64)];
-        let isect_pairs = [pair("isect_keys", cap), pair("isect_keys_b", cap)];
-        let isect_params = buffers::uniform_init(
-            d,
-            "isect_params",
-            &IsectParams { n, capacity: isect_capacity, max_wg_x: MAX_WORKGROUPS_PER_DIM, pad: 0 },
-        );
+        FrameBuffers {
+            camera: buffers::uniform_init(d, "camera", &CameraUniform::new(&dummy_camera(width, height), 0, [0.0; 3], 0)),
+            projected: buffers::storage(d, "projected", n64 * PROJECTED_BYTES),
+            colors: buffers::storage(d, "colors", n64 * COLOR_BYTES),
+            tile_offsets: buffers::storage(d, "tile_counts", (n64 + 1) * 4),
+            isect_info: buffers::storage(d, "isect_info", 16),
+            dispatch: buffers::storage_with(d, "isect_dispatch", 32, wgpu::BufferUsages::INDIRECT),
+            ranges: buffers::storage(d, "tile_ranges", (tx * ty) as u64 * 8),
+            out_image: buffers::storage(d, "out_image", hw * OUTPUT_PLANES * 4),
+            out_last: buffers::storage(d, "out_last", hw * 4),
+            out_final_t: buffers::storage(d, "out_final_t", hw * 4),
+            staging: buffers::staging(d, "frame_staging", hw * OUTPUT_PLANES * 4 + 16),
+            depth_pairs: [pair("depth_keys", n64), pair("depth_keys_b", n64)],
+            isect_pairs: [pair("isect_keys", cap), pair("isect_keys_b", cap)],
+            isect_params: buffers::uniform_init(
+                d,
+                "isect_params",
+                &IsectParams { n, capacity: isect_capacity, max_wg_x: MAX_WORKGROUPS_PER_DIM, pad: 0 },
+            ),
+        }
+    }
 
+    /// The depth sort over the scene's `n` Gaussians and the tile sort over the intersection
+    /// list (its length read on the GPU from `isect_info`).
+    fn sort_plans(&self, d: &wgpu::Device, k: &Kernels, scene: &GpuScene, isect_capacity: u32, tiles: u32) -> (SortPlan, SortPlan) {
+        let (dp, ip) = (&self.depth_pairs, &self.isect_pairs);
         let depth_sort = SortPlan::new(
             d,
             k,
-            [&depth_pairs[0].0, &depth_pairs[1].0],
-            [&depth_pairs[0].1, &depth_pairs[1].1],
+            [&dp[0].0, &dp[1].0],
+            [&dp[0].1, &dp[1].1],
             scene.count.as_entire_buffer_binding(),
-            n,
+            scene.num_gaussians,
             DEPTH_KEY_BITS,
         );
         let tile_sort = SortPlan::new(
             d,
             k,
-            [&isect_pairs[0].0, &isect_pairs[1].0],
-            [&isect_pairs[0].1, &isect_pairs[1].1],
-            wgpu::BufferBinding { buffer: &isect_info, offset: 0, size: wgpu::BufferSize::new(4) },
+            [&ip[0].0, &ip[1].0],
+            [&ip[0].1, &ip[1].1],
+            wgpu::BufferBinding { buffer: &self.isect_info, offset: 0, size: wgpu::BufferSize::new(4) },
             isect_capacity,
             tile_bits(tiles),
         );
-        let count_scan = scan::ScanPlan::new(d, k, &counts, n + 1);
+        (depth_sort, tile_sort)
+    }
+}
 
-        let depth_ids = &depth_pairs[depth_sort.result_index()].1;
-        let (sorted_tiles, sorted_ids) = &isect_pairs[tile_sort.result_index()];
-        let bind = FrameBindGroups {
+impl FrameBindGroups {
+    /// Each forward kernel's bindings, in its WGSL binding order; the sorted keys and ids are
+    /// read from the buffer of each pair that its sort leaves them in.
+    fn new(d: &wgpu::Device, k: &Kernels, scene: &GpuScene, b: &FrameBuffers, depth_sort: &SortPlan, tile_sort: &SortPlan) -> Self {
+        let depth_ids = &b.depth_pairs[depth_sort.result_index()].1;
+        let (sorted_tiles, sorted_ids) = &b.isect_pairs[tile_sort.result_index()];
+        FrameBindGroups {
             project: k.project.bind(
                 d,
                 &[
-                    &camera,
+                    &b.camera,
                     &scene.means,
                     &scene.log_scales,
                     &scene.quats,
                     &scene.opacity_logits,
-                    &projected,
-                    &depth_pairs[0].0,
-                    &depth_pairs[0].1,
+                    &b.projected,
+                    &b.depth_pairs[0].0,
+                    &b.depth_pairs[0].1,
                 ],
             ),
-            sh: k.sh_to_color.bind(d, &[&camera, &scene.means, &scene.sh_dc, &scene.sh_rest[0], &scene.sh_rest[1], &scene.sh_rest[2], &colors]),
-            tile_count: k.tile_count.bind(d, &[&camera, &projected, depth_ids, &counts]),
-            isect_args: k.isect_args.bind(d, &[&isect_params, &counts, &isect_info, &dispatch]),
+            sh: k.sh_to_color.bind(d, &[&b.camera, &scene.means, &scene.sh_dc, &scene.sh_rest[0], &scene.sh_rest[1], &scene.sh_rest[2], &b.colors]),
+            tile_count: k.tile_count.bind(d, &[&b.camera, &b.projected, depth_ids, &b.tile_offsets]),
+            isect_args: k.isect_args.bind(d, &[&b.isect_params, &b.tile_offsets, &b.isect_info, &b.dispatch]),
             tile_keys: k.tile_keys.bind(
                 d,
-                &[&camera, &isect_params, &projected, depth_ids, &counts, &isect_pairs[0].0, &isect_pairs[0].1],
+                &[&b.camera, &b.isect_params, &b.projected, depth_ids, &b.tile_offsets, &b.isect_pairs[0].0, &b.isect_pairs[0].1],
             ),
-            tile_ranges: k.tile_ranges.bind(d, &[&isect_info, sorted_tiles, &ranges]),
-            rasterize: k.rasterize.bind(d, &[&camera, &ranges, sorted_ids, &projected, &colors, &out_image, &out_last, &out_final_t]),
-        };
-        FrameState {
-            scene_id: scene.id,
-            width,
-            height,
-            isect_capacity,
-            n,
-            camera,
-            projected,
-            colors,
-            _tile_offsets: counts,
-            isect_info,
-            dispatch,
-            ranges,
-            out_image,
-            out_last,
-            out_final_t,
-            staging,
-            depth_pairs,
-            isect_pairs,
-            depth_sort,
-            tile_sort,
-            count_scan,
-            bind,
-            _isect_params: isect_params,
+            tile_ranges: k.tile_ranges.bind(d, &[&b.isect_info, sorted_tiles, &b.ranges]),
+            rasterize: k.rasterize.bind(
+                d,
+                &[&b.camera, &b.ranges, sorted_ids, &b.projected, &b.colors, &b.out_image, &b.out_last, &b.out_final_t],
+            ),
         }
+    }
+}
+
+impl FrameState {
+    fn new(ctx: &GpuContext, k: &Kernels, scene: &GpuScene, width: u32, height: u32, isect_capacity: u32) -> Self {
+        let d = &ctx.device;
+        let n = scene.num_gaussians;
+        let (tx, ty) = tile_count(width, height);
+        let buf = FrameBuffers::new(d, n, width, height, isect_capacity);
+        let (depth_sort, tile_sort) = buf.sort_plans(d, k, scene, isect_capacity, tx * ty);
+        let count_scan = scan::ScanPlan::new(d, k, &buf.tile_offsets, n + 1);
+        let bind = FrameBindGroups::new(d, k, scene, &buf, &depth_sort, &tile_sort);
+        FrameState { scene_id: scene.id, width, height, isect_capacity, n, buf, depth_sort, tile_sort, count_scan, bind }
     }
 
     fn matches(&self, scene: &GpuScene, width: u32, height: u32) -> bool {
@@ -347,11 +364,11 @@ impl FrameState {
             Stage::Scan => self.count_scan.encode(k, pass),
             Stage::IsectArgs => run(pass, &k.isect_args, &self.bind.isect_args, (1, 1)),
             Stage::TileKeys => run(pass, &k.tile_keys, &self.bind.tile_keys, per_gaussian),
-            Stage::TileSort => self.tile_sort.encode(k, pass, &SortDispatch::Indirect(&self.dispatch, SORT_DISPATCH_OFFSET)),
+            Stage::TileSort => self.tile_sort.encode(k, pass, &SortDispatch::Indirect(&self.buf.dispatch, SORT_DISPATCH_OFFSET)),
             Stage::TileRanges => {
                 pass.set_pipeline(&k.tile_ranges.pipeline);
                 pass.set_bind_group(0, &self.bind.tile_ranges, &[]);
-                pass.dispatch_workgroups_indirect(&self.dispatch, PER_ISECT_DISPATCH_OFFSET);
+                pass.dispatch_workgroups_indirect(&self.buf.dispatch, PER_ISECT_DISPATCH_OFFSET);
             }
             Stage::Rasterize => {
                 let (tx, ty) = tile_count(self.width, self.height);
@@ -546,8 +563,8 @@ impl Renderer {
         self.prepare(scene, camera.width, camera.height, 0)?;
         let frame = self.frame.as_ref().expect("prepared");
         let uniform = CameraUniform::new(camera, scene.sh_degree, opts.background, scene.num_gaussians);
-        self.ctx.queue.write_buffer(&frame.camera, 0, bytemuck::bytes_of(&uniform));
-        encoder.clear_buffer(&frame.ranges, 0, None);
+        self.ctx.queue.write_buffer(&frame.buf.camera, 0, bytemuck::bytes_of(&uniform));
+        encoder.clear_buffer(&frame.buf.ranges, 0, None);
         let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("forward"), timestamp_writes: None });
         for stage in Stage::ALL {
             frame.encode(&self.kernels, stage, &mut pass);
@@ -564,7 +581,7 @@ impl Renderer {
     /// grows the buffers for the next frame and returns `true`.
     pub fn check_overflow(&mut self, scene: &GpuScene) -> Result<bool, GpuError> {
         let Some(frame) = self.frame.as_ref() else { return Ok(false) };
-        let info: Vec<u32> = buffers::read_buffer(&self.ctx, &frame.isect_info, 4);
+        let info: Vec<u32> = buffers::read_buffer(&self.ctx, &frame.buf.isect_info, 4);
         if info[2] == 0 {
             return Ok(false);
         }
@@ -669,7 +686,7 @@ impl Renderer {
             self.prepare(scene, camera.width, camera.height, min_capacity)?;
             let state = self.frame.as_ref().expect("prepared");
             let uniform = CameraUniform::new(camera, scene.sh_degree, opts.background, scene.num_gaussians).with_fov_clamp_of(frame);
-            self.ctx.queue.write_buffer(&state.camera, 0, bytemuck::bytes_of(&uniform));
+            self.ctx.queue.write_buffer(&state.buf.camera, 0, bytemuck::bytes_of(&uniform));
             let (out, info) = self.run_frame(state, times.as_deref_mut());
             let (wanted, overflow) = (info[1], info[2] != 0);
             if !overflow {
@@ -693,7 +710,7 @@ impl Renderer {
         let hw = frame.width as u64 * frame.height as u64;
         let image_bytes = hw * OUTPUT_PLANES * 4;
         let mut encoder = ctx.device.create_command_encoder(&Default::default());
-        encoder.clear_buffer(&frame.ranges, 0, None);
+        encoder.clear_buffer(&frame.buf.ranges, 0, None);
         for stage in Stage::ALL {
             {
                 let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some(stage.name()), timestamp_writes: None });
@@ -707,10 +724,10 @@ impl Renderer {
             }
         }
         let start = Instant::now();
-        encoder.copy_buffer_to_buffer(&frame.out_image, 0, &frame.staging, 0, image_bytes);
-        encoder.copy_buffer_to_buffer(&frame.isect_info, 0, &frame.staging, image_bytes, 16);
+        encoder.copy_buffer_to_buffer(&frame.buf.out_image, 0, &frame.buf.staging, 0, image_bytes);
+        encoder.copy_buffer_to_buffer(&frame.buf.isect_info, 0, &frame.buf.staging, image_bytes, 16);
         ctx.queue.submit([encoder.finish()]);
-        let bytes = buffers::map_read(ctx, &frame.staging, image_bytes + 16);
+        let bytes = buffers::map_read(ctx, &frame.buf.staging, image_bytes + 16);
         let floats: &[f32] = bytemuck::cast_slice(&bytes[..image_bytes as usize]);
         let info: [u32; 4] = bytemuck::pod_read_unaligned(&bytes[image_bytes as usize..]);
         // Start of plane `k` (rgb is planes 0-2, interleaved).
@@ -761,15 +778,15 @@ impl Renderer {
         let f = self.frame.as_ref()?;
         let ctx = &self.ctx;
         let n = f.n as usize;
-        let info: Vec<u32> = buffers::read_buffer(ctx, &f.isect_info, 4);
+        let info: Vec<u32> = buffers::read_buffer(ctx, &f.buf.isect_info, 4);
         let m = info[0] as usize;
         let (tx, ty) = tile_count(f.width, f.height);
-        let (tiles_buf, ids_buf) = &f.isect_pairs[f.tile_sort.result_index()];
+        let (tiles_buf, ids_buf) = &f.buf.isect_pairs[f.tile_sort.result_index()];
         Some(FrameDebug {
-            projected: buffers::read_buffer(ctx, &f.projected, n),
-            colors: buffers::read_buffer(ctx, &f.colors, n),
-            depth_ids: buffers::read_buffer(ctx, &f.depth_pairs[f.depth_sort.result_index()].1, n),
-            ranges: buffers::read_buffer(ctx, &f.ranges, (tx * ty) as usize),
+            projected: buffers::read_buffer(ctx, &f.buf.projected, n),
+            colors: buffers::read_buffer(ctx, &f.buf.colors, n),
+            depth_ids: buffers::read_buffer(ctx, &f.buf.depth_pairs[f.depth_sort.result_index()].1, n),
+            ranges: buffers::read_buffer(ctx, &f.buf.ranges, (tx * ty) as usize),
             isect_ids: buffers::read_buffer(ctx, ids_buf, m),
             isect_tiles: buffers::read_buffer(ctx, tiles_buf, m),
         })
@@ -778,7 +795,7 @@ impl Renderer {
     /// The `[h][w]` count of list entries each pixel walked in the last frame (band).
     pub fn debug_last_counts(&self) -> Option<Vec<u32>> {
         let f = self.frame.as_ref()?;
-        Some(buffers::read_buffer(&self.ctx, &f.out_last, (f.width * f.height) as usize))
+        Some(buffers::read_buffer(&self.ctx, &f.buf.out_last, (f.width * f.height) as usize))
     }
 }
 
