@@ -2,12 +2,14 @@
 //! trained with `trainer fit`'s settings and evaluated on the same split, everything else
 //! equal. Writes `ablation.md` (the paper's layout: median cm / deg per row), `ablation.json`
 //! and `ablation.png` (bars; over several seeds, each mean with a whisker over its seeds), and
-//! reuses rows already trained (each row is a resumable fit). The table holds every row and
-//! seed the folder has finished with the same settings, not only those asked for this time.
-use std::path::PathBuf;
+//! reuses rows already trained (each row is a resumable fit) and scored (`ROW/score.json`).
+//! The table holds every row and seed the folder has finished with the same settings, not
+//! only those asked for this time.
+use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
 use synth::plots::Bar;
 use synth::poses::ErrorSummary;
 
@@ -41,7 +43,9 @@ pub struct AblateArgs {
     pub dataset: synth::dataset::DatasetArgs,
     /// Train only these rows (labels as in the table, comma-separated); default all. Rows
     /// and seeds that OUT already holds finished with the same settings stay in the table
-    /// (scored again, not trained), so a table can be filled a row at a time.
+    /// (neither trained nor scored again: their score is read from `score.json` while their
+    /// checkpoint and the eval settings are unchanged), so a table can be filled a row at a
+    /// time.
     #[arg(long, value_delimiter = ',')]
     pub only: Vec<String>,
     /// Train every row once per seed (comma-separated), each into `ROW/seed-S`, and add the
@@ -51,7 +55,7 @@ pub struct AblateArgs {
     pub seeds: Vec<u64>,
 }
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 struct Row {
     label: String,
     /// `None` for a single-seed table (the row trained with `--seed`).
@@ -74,7 +78,7 @@ struct Row {
 /// How far one label's seeds scatter: at the CPU budget the seeds of one row differ by up to
 /// 26 cm (BENCHMARKS.md, trainer, session 22), more than many rows' means do, so a mean is
 /// read beside its spread.
-#[derive(Clone, Debug, Serialize, PartialEq)]
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 struct Spread {
     seeds: usize,
     /// Sample standard deviation (n - 1) of the per-seed medians; 0 for one seed.
@@ -195,8 +199,9 @@ fn row_fit_args(args: &AblateArgs, label: &str, variant: Variant, backbone: &str
     }
 }
 
-/// One row at one seed: `trainer fit` (resumed or skipped when already trained; `--restart`
-/// only where `asked` for), then `trainer eval` on the test split.
+/// One row at one seed: `trainer fit` (resumed, or skipped when already finished;
+/// `--restart` only where `asked` for), then `trainer eval` on the test split unless this
+/// checkpoint was scored with the same settings before.
 #[allow(clippy::too_many_arguments)]
 fn train_and_score(args: &AblateArgs, label: &str, variant: Variant, backbone: &str, no_da: bool, seed: Option<u64>, asked: bool) -> Result<Row> {
     let mut fit = row_fit_args(args, label, variant, backbone, no_da, seed);
@@ -204,7 +209,9 @@ fn train_and_score(args: &AblateArgs, label: &str, variant: Variant, backbone: &
     let out = fit.out.clone();
     let seed_note = seed.map(|s| format!(" --seed {s}")).unwrap_or_default();
     eprintln!("== {label}: trainer fit --variant {} --backbone {backbone}{}{seed_note}", variant.as_str(), if no_da { " --no-da" } else { "" });
-    train::run(&fit)?;
+    if fit.restart || !train::is_finished(&fit)? {
+        train::run(&fit)?;
+    }
     let poses = out.join("poses.json");
     let eval_args = EvalArgs {
         network: eval::NetworkArgs { checkpoint: out.clone(), backend: args.fit.backend, weights: eval::WeightsArg::Ema },
@@ -212,11 +219,16 @@ fn train_and_score(args: &AblateArgs, label: &str, variant: Variant, backbone: &
         split: SplitArg::Test,
         out: poses.clone(),
     };
+    let key = eval_key(&eval_args, &out)?;
+    if let Some(row) = key.as_deref().and_then(|k| cached_score(&out, k, label, seed)) {
+        eprintln!("   scored before: {} (same checkpoint, same eval settings)", out.join(SCORE_JSON).display());
+        return Ok(row);
+    }
     eval::run(&eval_args)?;
     let file = synth::poses::read_poses(&poses)?;
     let s: ErrorSummary = synth::poses::summarize(&file.errors());
     let train_seconds = train::checkpoint_dir(&out)?.map(|dir| train::read_meta(&dir)).transpose()?.and_then(|m| m.curve.last().map(|c| c.seconds)).unwrap_or(0.0);
-    Ok(Row {
+    let row = Row {
         label: label.to_string(),
         seed,
         variant: variant.as_str().into(),
@@ -228,7 +240,61 @@ fn train_and_score(args: &AblateArgs, label: &str, variant: Variant, backbone: &
         frames: s.n,
         train_seconds,
         spread: None,
-    })
+    };
+    if let Some(eval_key) = key {
+        let cached = CachedScore { eval_key, row: row.clone() };
+        crate::write_file(&out.join(SCORE_JSON), serde_json::to_string_pretty(&cached)?.as_bytes())?;
+    }
+    Ok(row)
+}
+
+/// A row folder's score, kept beside its `poses.json` so that filling a table a row at a
+/// time scores each finished seed once rather than at every call.
+const SCORE_JSON: &str = "score.json";
+
+#[derive(Serialize, Deserialize)]
+struct CachedScore {
+    /// [`eval_key`] of the evaluation the row came from.
+    eval_key: String,
+    row: Row,
+}
+
+/// What a row's score depends on beyond its folder, as a sha256: the eval settings and the
+/// checkpoint (its `checkpoint.json`, rewritten at every save, and the length of each of its
+/// files). `None` where the folder holds no checkpoint.
+fn eval_key(eval_args: &EvalArgs, out: &Path) -> Result<Option<String>> {
+    let Some(dir) = train::checkpoint_dir(out)? else { return Ok(None) };
+    let mut hash = Sha256::new();
+    hash.update(format!("{eval_args:?}"));
+    let meta = dir.join(train::CHECKPOINT_JSON);
+    hash.update(std::fs::read(&meta).with_context(|| format!("reading {}", meta.display()))?);
+    let mut files: Vec<(String, u64)> = Vec::new();
+    for entry in std::fs::read_dir(&dir).with_context(|| format!("reading {}", dir.display()))? {
+        let entry = entry.with_context(|| format!("reading {}", dir.display()))?;
+        files.push((entry.file_name().to_string_lossy().into_owned(), entry.metadata()?.len()));
+    }
+    files.sort();
+    for (name, len) in files {
+        hash.update(format!("|{name}:{len}"));
+    }
+    Ok(Some(format!("{:x}", hash.finalize())))
+}
+
+/// The score `out` holds for `label` at `seed` under `key`, if its `poses.json` is still
+/// there. A stale, foreign or unreadable `score.json` is no score: the row is scored again
+/// (and the file rewritten).
+fn cached_score(out: &Path, key: &str, label: &str, seed: Option<u64>) -> Option<Row> {
+    let path = out.join(SCORE_JSON);
+    let text = std::fs::read_to_string(&path).ok()?;
+    let cached: CachedScore = match serde_json::from_str(&text) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("   {}: {e}; scoring again", path.display());
+            return None;
+        }
+    };
+    let same = cached.eval_key == key && cached.row.label == label && cached.row.seed == seed;
+    (same && out.join("poses.json").is_file()).then_some(cached.row)
 }
 
 /// Each label's mean over its seeds (labels in first-seen order): the mean of the per-seed
@@ -372,6 +438,55 @@ mod tests {
         assert_eq!(grloc.r_range, Some((13.82, 17.94)));
         assert_eq!(grloc.points, [(100.9, 17.94), (81.3, 13.82), (105.3, 16.57)]);
         assert_eq!(rows[0].bar(&rows), Bar::new("APR", 161.8, 88.86));
+    }
+
+    #[test]
+    fn a_score_is_reused_only_for_the_same_checkpoint_and_eval_settings() {
+        use clap::Parser;
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            eval: EvalArgs,
+        }
+        let tmp = std::env::temp_dir().join(format!("grloc-ablate-score-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&tmp);
+        let ckpt = tmp.join("checkpoint");
+        std::fs::create_dir_all(&ckpt).unwrap();
+        let parse = |scene: &str| Cli::try_parse_from(["eval", "--checkpoint", tmp.to_str().unwrap(), "--scene", scene, "--out", "poses.json"]).unwrap().eval;
+        let args = parse("procedural");
+        assert_eq!(eval_key(&args, &tmp).unwrap(), None, "no checkpoint, no key");
+        std::fs::write(ckpt.join(train::CHECKPOINT_JSON), "{\"epochs_done\": 10}").unwrap();
+        std::fs::write(ckpt.join("model.bpk"), [0u8; 64]).unwrap();
+        let key = eval_key(&args, &tmp).unwrap().unwrap();
+        assert_eq!(eval_key(&args, &tmp).unwrap().as_deref(), Some(key.as_str()), "the key is a function of its inputs");
+
+        // Written by hand (not by train_and_score) so that the reader is checked against the
+        // documented layout.
+        let scored = row("APR", Some(3), 61.79, 10.25);
+        let cached = serde_json::json!({ "eval_key": key, "row": scored });
+        std::fs::write(tmp.join(SCORE_JSON), cached.to_string()).unwrap();
+        assert_eq!(cached_score(&tmp, &key, "APR", Some(3)), None, "no poses.json: scored again");
+        std::fs::write(tmp.join("poses.json"), "{}").unwrap();
+        assert_eq!(cached_score(&tmp, &key, "APR", Some(3)), Some(scored));
+        assert_eq!(cached_score(&tmp, &key, "APR", Some(4)), None, "another seed's score");
+        assert_eq!(cached_score(&tmp, &key, "GRLoc", Some(3)), None, "another row's score");
+
+        // Any change to the checkpoint or to the eval settings is a new key.
+        std::fs::write(ckpt.join(train::CHECKPOINT_JSON), "{\"epochs_done\": 20}").unwrap();
+        let retrained = eval_key(&args, &tmp).unwrap().unwrap();
+        std::fs::write(ckpt.join("model.bpk"), [0u8; 65]).unwrap();
+        let regrown = eval_key(&args, &tmp).unwrap().unwrap();
+        let other_scene = eval_key(&parse("chess"), &tmp).unwrap().unwrap();
+        let keys = [&key, &retrained, &regrown, &other_scene];
+        for (i, a) in keys.iter().enumerate() {
+            for b in &keys[i + 1..] {
+                assert_ne!(a, b);
+            }
+        }
+        assert_eq!(cached_score(&tmp, &regrown, "APR", Some(3)), None, "a stale score is not reused");
+        std::fs::write(tmp.join(SCORE_JSON), "{ not json").unwrap();
+        assert_eq!(cached_score(&tmp, &key, "APR", Some(3)), None, "a corrupt score file is scored again");
+        std::fs::remove_dir_all(&tmp).unwrap();
     }
 
     #[test]
