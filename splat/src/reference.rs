@@ -149,15 +149,35 @@ pub fn project_gaussian(g: &Gaussians, i: usize, cam: &Camera) -> Option<Project
 fn project_with(g: &Gaussians, i: usize, cam: &Camera, r_w2c: &DMat3, t_w2c: DVec3) -> Option<Projected> {
     let mean = DVec3::from(g.means[i].map(f64::from));
     let p = *r_w2c * mean + t_w2c;
-    let (x, y, z) = (p.x, p.y, p.z);
+    let z = p.z;
     if z.is_nan() || z < f64::from(NEAR_PLANE) || z > f64::from(FAR_PLANE) {
         return None;
     }
-
     let sigma_c = *r_w2c * covariance3d(g, i)? * r_w2c.transpose();
+    let cov2d = ewa_covariance2d(&sigma_c, p, cam);
+    let conic = conic_of(cov2d)?;
+    let mean2d = [cam.fx * p.x / z + cam.cx, cam.fy * p.y / z + cam.cy];
+    if !(mean2d[0].is_finite() && mean2d[1].is_finite()) {
+        return None;
+    }
+    let opacity = sigmoid64(f64::from(g.opacity_logits[i]));
+    if !opacity.is_finite() {
+        return None;
+    }
+    let exact = footprint_radii(cov2d, opacity);
+    if !exact.iter().all(|r| r.is_finite() && *r > 0.0) {
+        return None;
+    }
+    let radii = exact.map(|r| r.min(f64::from(RADIUS_MAX)));
+    let (tile_min, tile_max) = tile_box(mean2d, radii, cam)?;
+    Some(Projected { mean2d, conic, depth: z, radii, opacity, tile_min, tile_max })
+}
 
-    // EWA Jacobian of the pinhole projection, with gsplat's clamp of x/z, y/z to the frustum
-    // widened by FOV_CLAMP_MARGIN.
+/// The image-plane covariance `[a, b, c]` (of `[[a, b], [b, c]]`) of a camera-space covariance
+/// `sigma_c` centred at `p`: the EWA Jacobian of the pinhole projection, with gsplat's clamp of
+/// x/z, y/z to the frustum widened by [`FOV_CLAMP_MARGIN`], then dilated by [`EPS2D`].
+fn ewa_covariance2d(sigma_c: &DMat3, p: DVec3, cam: &Camera) -> [f64; 3] {
+    let (x, y, z) = (p.x, p.y, p.z);
     let (w, h) = (f64::from(cam.width), f64::from(cam.height));
     let (fx, fy, cx, cy) = (cam.fx, cam.fy, cam.cx, cam.cy);
     let margin = f64::from(FOV_CLAMP_MARGIN);
@@ -171,57 +191,34 @@ fn project_with(g: &Gaussians, i: usize, cam: &Camera, r_w2c: &DMat3, t_w2c: DVe
     let ty = z * lim_y_pos.min((-lim_y_neg).max(y / z));
     let j0 = DVec3::new(fx / z, 0.0, -fx * tx / (z * z));
     let j1 = DVec3::new(0.0, fy / z, -fy * ty / (z * z));
-
     let eps = f64::from(EPS2D);
-    let a = j0.dot(sigma_c * j0) + eps;
-    let b = j0.dot(sigma_c * j1);
-    let c = j1.dot(sigma_c * j1) + eps;
+    [j0.dot(*sigma_c * j0) + eps, j0.dot(*sigma_c * j1), j1.dot(*sigma_c * j1) + eps]
+}
+
+/// The inverse `[c, -b, a] / det` of a 2D covariance `[a, b, c]`; `None` where it is
+/// degenerate (det <= 0 or NaN) or the inverse is not finite.
+fn conic_of([a, b, c]: [f64; 3]) -> Option<[f64; 3]> {
     let det = a * c - b * b;
     if det.is_nan() || det <= 0.0 {
         return None;
     }
     let conic = [c / det, -b / det, a / det];
-    if conic.iter().any(|v| !v.is_finite()) {
-        return None;
-    }
+    conic.iter().all(|v| v.is_finite()).then_some(conic)
+}
 
-    let mean2d = [fx * x / z + cx, fy * y / z + cy];
-    if !(mean2d[0].is_finite() && mean2d[1].is_finite()) {
+/// The tiles `[min, max)` (x, y) covered by the box of half-widths `radii` around `mean2d`,
+/// clamped to the image's tile grid; `None` where the box misses the image or covers no tile.
+fn tile_box(mean2d: [f64; 2], radii: [f64; 2], cam: &Camera) -> Option<([u32; 2], [u32; 2])> {
+    let (w, h) = (f64::from(cam.width), f64::from(cam.height));
+    if mean2d[0] + radii[0] <= 0.0 || mean2d[0] - radii[0] >= w || mean2d[1] + radii[1] <= 0.0 || mean2d[1] - radii[1] >= h {
         return None;
     }
-
-    let opacity = sigmoid64(f64::from(g.opacity_logits[i]));
-    if !opacity.is_finite() {
-        return None;
-    }
-    let exact = footprint_radii([a, b, c], opacity);
-    if !exact.iter().all(|r| r.is_finite() && *r > 0.0) {
-        return None;
-    }
-    let radii = exact.map(|r| r.min(f64::from(RADIUS_MAX)));
-    if mean2d[0] + radii[0] <= 0.0
-        || mean2d[0] - radii[0] >= w
-        || mean2d[1] + radii[1] <= 0.0
-        || mean2d[1] - radii[1] >= h
-    {
-        return None;
-    }
-
     let (tiles_x, tiles_y) = tile_grid(cam);
     let ts = f64::from(TILE_SIZE);
     let tile = |v: f64, n: u32| v.clamp(0.0, f64::from(n)) as u32;
-    let tile_min = [
-        tile(((mean2d[0] - radii[0]) / ts).floor(), tiles_x),
-        tile(((mean2d[1] - radii[1]) / ts).floor(), tiles_y),
-    ];
-    let tile_max = [
-        tile(((mean2d[0] + radii[0]) / ts).ceil(), tiles_x),
-        tile(((mean2d[1] + radii[1]) / ts).ceil(), tiles_y),
-    ];
-    if tile_min[0] >= tile_max[0] || tile_min[1] >= tile_max[1] {
-        return None;
-    }
-    Some(Projected { mean2d, conic, depth: z, radii, opacity, tile_min, tile_max })
+    let tile_min = [tile(((mean2d[0] - radii[0]) / ts).floor(), tiles_x), tile(((mean2d[1] - radii[1]) / ts).floor(), tiles_y)];
+    let tile_max = [tile(((mean2d[0] + radii[0]) / ts).ceil(), tiles_x), tile(((mean2d[1] + radii[1]) / ts).ceil(), tiles_y)];
+    (tile_min[0] < tile_max[0] && tile_min[1] < tile_max[1]).then_some((tile_min, tile_max))
 }
 
 /// [`project_gaussian`] for every Gaussian, in parallel: `[n]`, `None` where culled.
