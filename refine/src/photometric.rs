@@ -13,6 +13,7 @@ use anyhow::Result;
 use glam::{DMat3, DMat4, DVec3};
 use splat::backward::{Backward, Gradients};
 use splat::camera::Camera;
+use splat::constants::OUTPUT_PLANES;
 use splat::gpu::buffers;
 use splat::render::{GpuScene, RenderOptions, Renderer};
 
@@ -39,6 +40,18 @@ impl Default for PhotometricConfig {
         PhotometricConfig { scales: vec![0.25, 0.5, 1.0], steps: 40, lr_rot: 2e-3, lr_trans: 4e-3, lr_final_share: 0.1, min_alpha: 0.5 }
     }
 }
+
+/// Fewest covered pixels (rendered alpha above `min_alpha`) a step's gain and offset are fit
+/// over; with fewer the step scores an infinite loss and the scale keeps its best pose.
+const MIN_COVERED_PIXELS: usize = 16;
+/// Bounds of the per-channel gain: two stops of exposure either way, so that a nearly flat
+/// render cannot be stretched onto the query.
+const GAIN_RANGE: (f64, f64) = (0.25, 4.0);
+/// Spread (sum of squared deviations) of a render channel below which its gain is not fit
+/// (it stays 1; a flat channel has no gain to fit).
+const GAIN_MIN_SPREAD: f64 = 1e-9;
+/// Smallest side a coarse scale renders at.
+const MIN_SCALE_SIDE: u32 = 8;
 
 /// Adam (Kingma & Ba 2015) with the usual betas on a 6-vector.
 struct Adam {
@@ -94,13 +107,15 @@ pub fn twist_gradient(g: &[[f32; 4]; 3], w2c: &DMat4) -> [f64; 6] {
     out
 }
 
-/// The loss of a render against the query and d loss / d render planes (`[5][h][w]`).
+/// The loss of a render against the query (`rgb`, `query`: `[hw, 3]`; `alpha`: `[hw]`) and
+/// d loss / d the render's output planes (`OUTPUT_PLANES * hw`, the rasterizer's layout: RGB
+/// interleaved, then alpha and depth, which the loss does not depend on).
 pub fn loss_and_gradient(rgb: &[f32], alpha: &[f32], query: &[f32], min_alpha: f32) -> (f64, Vec<f32>) {
     let n = alpha.len();
     let mask: Vec<bool> = alpha.iter().map(|a| *a > min_alpha).collect();
     let count = mask.iter().filter(|m| **m).count();
-    let mut grad = vec![0.0f32; 5 * n];
-    if count < 16 {
+    let mut grad = vec![0.0f32; OUTPUT_PLANES as usize * n];
+    if count < MIN_COVERED_PIXELS {
         return (f64::INFINITY, grad);
     }
     let mut gain = [1.0f64; 3];
@@ -116,8 +131,8 @@ pub fn loss_and_gradient(rgb: &[f32], alpha: &[f32], query: &[f32], min_alpha: f
         }
         let k = count as f64;
         let var = srr - sr * sr / k;
-        if var > 1e-9 {
-            gain[c] = ((srq - sr * sq / k) / var).clamp(0.25, 4.0);
+        if var > GAIN_MIN_SPREAD {
+            gain[c] = ((srq - sr * sq / k) / var).clamp(GAIN_RANGE.0, GAIN_RANGE.1);
         }
         offset[c] = (sq - gain[c] * sr) / k;
     }
@@ -181,50 +196,76 @@ impl Photometric {
         let mut w2c = init.w2c();
         let mut trace = PhotometricTrace::default();
         for &scale in &cfg.scales {
-            let (w, h) = (((init.width as f64 * scale).round() as u32).max(8), ((init.height as f64 * scale).round() as u32).max(8));
-            let base = init.resized(w, h);
-            let target = query_plane(query, w, h);
-            let mut adam = Adam::new();
-            let mut best = (f64::INFINITY, w2c);
-            let mut first = f64::NAN;
-            let v_image = buffers::storage(&renderer.ctx.device, "photometric_v_image", 5 * w as u64 * h as u64 * 4);
-            for step in 0..cfg.steps {
-                let cam = Camera { c2w: rigid_inverse(&w2c), ..base };
-                let out = renderer.render(scene, &cam, opts)?;
-                let (loss, grad) = loss_and_gradient(&out.rgb, &out.alpha, &target, cfg.min_alpha);
-                if step == 0 {
-                    first = loss;
-                }
-                if loss < best.0 {
-                    best = (loss, w2c);
-                }
-                if !loss.is_finite() {
-                    break;
-                }
-                // The renderer's last frame is `out`'s: its backward pass needs no new forward.
-                renderer.ctx.queue.write_buffer(&v_image, 0, bytemuck::cast_slice(&grad));
-                let mut encoder = renderer.ctx.device.create_command_encoder(&Default::default());
-                self.backward.encode(renderer, &mut encoder, scene, &v_image, &self.grads);
-                renderer.ctx.queue.submit([encoder.finish()]);
-                let partials: Vec<f32> =
-                    buffers::read_buffer(&renderer.ctx, &self.grads.pose_partials, (self.grads.pose_partials.size() / 4) as usize);
-                let mut g = [[0.0f32; 4]; 3];
-                for chunk in partials.chunks(splat::backward::POSE_PARTIAL_STRIDE) {
-                    for (k, v) in chunk.iter().enumerate() {
-                        g[k / 4][k % 4] += v;
-                    }
-                }
-                let tg = twist_gradient(&g, &w2c);
-                let decay = cfg.lr_final_share.powf(step as f64 / cfg.steps.max(1) as f64);
-                let (lr, lt) = (cfg.lr_rot * decay, cfg.lr_trans * decay);
-                let d = adam.step(&tg, &[lr, lr, lr, lt, lt, lt]);
-                w2c = apply_twist(&w2c, DVec3::new(d[0], d[1], d[2]), DVec3::new(d[3], d[4], d[5]));
-                trace.steps += 1;
-            }
+            let side = |v: u32| ((v as f64 * scale).round() as u32).max(MIN_SCALE_SIDE);
+            let base = init.resized(side(init.width), side(init.height));
+            let (first, best) = self.refine_scale(renderer, scene, opts, query, &base, w2c, cfg, &mut trace.steps)?;
             // The pose after the last step has not been scored; keep the best scored one.
             w2c = best.1;
             trace.losses.push((first, best.0));
         }
         Ok((rigid_inverse(&w2c), trace))
+    }
+
+    /// Adam steps at one scale (`base`: the camera at that size) from world-to-camera `w2c`;
+    /// returns the first loss and the best (loss, world-to-camera) scored, and counts the steps
+    /// taken into `steps`.
+    #[allow(clippy::too_many_arguments)]
+    fn refine_scale(
+        &self,
+        renderer: &mut Renderer,
+        scene: &GpuScene,
+        opts: &RenderOptions,
+        query: &image::RgbImage,
+        base: &Camera,
+        mut w2c: DMat4,
+        cfg: &PhotometricConfig,
+        steps: &mut usize,
+    ) -> Result<(f64, (f64, DMat4))> {
+        let (w, h) = (base.width, base.height);
+        let target = query_plane(query, w, h);
+        let mut adam = Adam::new();
+        let mut best = (f64::INFINITY, w2c);
+        let mut first = f64::NAN;
+        let v_image = buffers::storage(&renderer.ctx.device, "photometric_v_image", OUTPUT_PLANES as u64 * w as u64 * h as u64 * 4);
+        for step in 0..cfg.steps {
+            let cam = Camera { c2w: rigid_inverse(&w2c), ..*base };
+            let out = renderer.render(scene, &cam, opts)?;
+            let (loss, grad) = loss_and_gradient(&out.rgb, &out.alpha, &target, cfg.min_alpha);
+            if step == 0 {
+                first = loss;
+            }
+            if loss < best.0 {
+                best = (loss, w2c);
+            }
+            if !loss.is_finite() {
+                break;
+            }
+            let tg = twist_gradient(&self.pose_gradient(renderer, scene, &v_image, &grad), &w2c);
+            let decay = cfg.lr_final_share.powf(step as f64 / cfg.steps.max(1) as f64);
+            let (lr, lt) = (cfg.lr_rot * decay, cfg.lr_trans * decay);
+            let d = adam.step(&tg, &[lr, lr, lr, lt, lt, lt]);
+            w2c = apply_twist(&w2c, DVec3::new(d[0], d[1], d[2]), DVec3::new(d[3], d[4], d[5]));
+            *steps += 1;
+        }
+        Ok((first, best))
+    }
+
+    /// d loss / d world-to-camera `[R | t]` (row-major 3x4) of the renderer's last frame, from
+    /// d loss / d its output planes `grad`: the backward pass, then the sum of its
+    /// per-workgroup partials.
+    fn pose_gradient(&self, renderer: &Renderer, scene: &GpuScene, v_image: &wgpu::Buffer, grad: &[f32]) -> [[f32; 4]; 3] {
+        // The renderer's last frame is the one scored: its backward pass needs no new forward.
+        renderer.ctx.queue.write_buffer(v_image, 0, bytemuck::cast_slice(grad));
+        let mut encoder = renderer.ctx.device.create_command_encoder(&Default::default());
+        self.backward.encode(renderer, &mut encoder, scene, v_image, &self.grads);
+        renderer.ctx.queue.submit([encoder.finish()]);
+        let partials: Vec<f32> = buffers::read_buffer(&renderer.ctx, &self.grads.pose_partials, (self.grads.pose_partials.size() / 4) as usize);
+        let mut g = [[0.0f32; 4]; 3];
+        for chunk in partials.chunks(splat::backward::POSE_PARTIAL_STRIDE) {
+            for (k, v) in chunk.iter().enumerate() {
+                g[k / 4][k % 4] += v;
+            }
+        }
+        g
     }
 }
