@@ -246,7 +246,8 @@ struct FitRun<'c> {
     /// `[h][w][3]` RGB and `[h][w]` depth of the step's view.
     target_rgb: wgpu::Buffer,
     target_depth: Option<wgpu::Buffer>,
-    /// `[h][w][5]` loss gradient with respect to the rendered RGB, depth and alpha.
+    /// `[5][h][w]` (rgb `[h][w][3]`, alpha, depth; the rasterizer's layout) loss gradient with
+    /// respect to the render.
     v_image: wgpu::Buffer,
     /// The loss's bind group and the render buffer it was made for.
     loss_bindings: Option<(wgpu::Buffer, super::loss::LossBindings)>,
@@ -280,7 +281,7 @@ impl<'c> FitRun<'c> {
             loss: LossPlan::new(&renderer.ctx, w, h, loss_cfg)?,
             target_rgb: buffers::storage(d, "target_rgb", (w * h * 3) as u64 * 4),
             target_depth: has_depth.then(|| buffers::storage(d, "target_depth", (w * h) as u64 * 4)),
-            v_image: buffers::storage(d, "v_image", (w * h * 5) as u64 * 4),
+            v_image: buffers::storage(d, "v_image", (w * h) as u64 * crate::render::OUTPUT_PLANES * 4),
             loss_bindings: None,
             model: Some(model),
             adam,
