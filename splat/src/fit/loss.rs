@@ -519,54 +519,68 @@ pub fn loss_reference(
     let n = w * h;
     assert_eq!(render.len(), IMAGE_PLANES * n, "render is [5][h][w]");
     assert_eq!(target_rgb.len(), 3 * n, "target rgb is [h][w][3]");
-    let x = &render[..3 * n];
-    let y = target_rgb;
-    let g = ssim_window();
-    let inv = 1.0 / (3 * n) as f64;
     let (w_l1, w_ssim, w_depth) = (cfg.l1_weight(), cfg.ssim_lambda as f64, cfg.lambda_depth as f64);
+    let inv = 1.0 / (3 * n) as f64;
     let mut grad = vec![0.0f64; IMAGE_PLANES * n];
-    let (mut l1_sum, mut ssim_sum) = (0.0, 0.0);
-    let im = ImagePair { x, y, width: w, height: h };
-    for c in 0..3 {
-        for py in 0..h {
-            for px in 0..w {
-                let [s, d_mu, d_exx, d_exy] = ssim_pixel(&im, c, px, py, &g);
-                ssim_sum += s;
-                // d SSIM_p / d x_q = W(q - p) (d_mu + 2 x_q d_exx + y_q d_exy), scattered over
-                // the window around p; dL/dSSIM_p = -w_ssim / (3 h w).
-                let scale = -w_ssim * inv;
-                for (pixel, wgt) in window_taps(px, py, w, h, &g) {
-                    let q = 3 * pixel + c;
-                    grad[q] += scale * wgt * (d_mu + 2.0 * x[q] * d_exx + y[q] * d_exy);
-                }
-                let p = 3 * (py * w + px) + c;
-                let diff = x[p] - y[p];
-                l1_sum += diff.abs();
-                grad[p] += w_l1 * inv * sign(diff);
-            }
-        }
-    }
+    let im = ImagePair { x: &render[..3 * n], y: target_rgb, width: w, height: h };
+    let (l1_sum, ssim_sum) = rgb_terms_reference(&im, w_l1 * inv, -w_ssim * inv, &mut grad[..3 * n]);
     let (mut depth_sum, mut valid) = (0.0, 0u64);
     if let Some(td) = target_depth {
         assert_eq!(td.len(), n, "target depth is [h][w]");
         let d = &render[DEPTH_OFFSET * n..(DEPTH_OFFSET + 1) * n];
-        for p in 0..n {
-            if td[p] > 0.0 {
-                depth_sum += (d[p] - td[p]).abs();
-                valid += 1;
-            }
-        }
-        for p in 0..n {
-            if td[p] > 0.0 {
-                grad[DEPTH_OFFSET * n + p] = w_depth * sign(d[p] - td[p]) / valid as f64;
-            }
-        }
+        (depth_sum, valid) = depth_term_reference(d, td, w_depth, &mut grad[DEPTH_OFFSET * n..(DEPTH_OFFSET + 1) * n]);
     }
     let l1 = l1_sum * inv;
     let ssim = ssim_sum * inv;
     let depth_l1 = if valid > 0 { depth_sum / valid as f64 } else { 0.0 };
     let terms = LossTerms { l1, ssim, depth_l1, depth_pixels: valid, total: w_l1 * l1 + w_ssim * (1.0 - ssim) + w_depth * depth_l1 };
     (terms, grad)
+}
+
+/// The L1 and SSIM sums over every pixel and channel of `im` (`[h][w][3]` each), with
+/// `l1_scale` / `ssim_scale` times their gradients (d sum / d x) added into `grad_rgb`
+/// (`[h][w][3]`).
+fn rgb_terms_reference(im: &ImagePair<'_>, l1_scale: f64, ssim_scale: f64, grad_rgb: &mut [f64]) -> (f64, f64) {
+    let (x, y, w, h) = (im.x, im.y, im.width, im.height);
+    let g = ssim_window();
+    let (mut l1_sum, mut ssim_sum) = (0.0, 0.0);
+    for c in 0..3 {
+        for py in 0..h {
+            for px in 0..w {
+                let [s, d_mu, d_exx, d_exy] = ssim_pixel(im, c, px, py, &g);
+                ssim_sum += s;
+                // d SSIM_p / d x_q = W(q - p) (d_mu + 2 x_q d_exx + y_q d_exy), scattered over
+                // the window around p.
+                for (pixel, wgt) in window_taps(px, py, w, h, &g) {
+                    let q = 3 * pixel + c;
+                    grad_rgb[q] += ssim_scale * wgt * (d_mu + 2.0 * x[q] * d_exx + y[q] * d_exy);
+                }
+                let p = 3 * (py * w + px) + c;
+                let diff = x[p] - y[p];
+                l1_sum += diff.abs();
+                grad_rgb[p] += l1_scale * sign(diff);
+            }
+        }
+    }
+    (l1_sum, ssim_sum)
+}
+
+/// The depth L1 sum over pixels with a target (`target > 0`) and their count, with the mean's
+/// gradient times `weight` written into `grad_depth` (`[h][w]`, left 0 elsewhere).
+fn depth_term_reference(depth: &[f64], target: &[f64], weight: f64, grad_depth: &mut [f64]) -> (f64, u64) {
+    let (mut sum, mut valid) = (0.0, 0u64);
+    for (d, t) in depth.iter().zip(target) {
+        if *t > 0.0 {
+            sum += (d - t).abs();
+            valid += 1;
+        }
+    }
+    for ((g, d), t) in grad_depth.iter_mut().zip(depth).zip(target) {
+        if *t > 0.0 {
+            *g = weight * sign(d - t) / valid as f64;
+        }
+    }
+    (sum, valid)
 }
 
 /// PSNR in dB of `a` against `b` (any layout, same length, values in [0, 1]): `-10 log10(MSE)`
