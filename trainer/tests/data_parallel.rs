@@ -13,6 +13,14 @@ use trainer::train::{self, State, StepContext};
 mod common;
 use common::{flatten, flatten_module, random_items, GRID, SIZE};
 
+/// The backend's seed is global: two tests initialising in parallel threads would draw from
+/// one generator in a racing order, so their weights (and the steps' sizes) would change from
+/// run to run (overfit.rs does the same).
+static ONE_TEST_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    ONE_TEST_AT_A_TIME.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
 
 fn state(net: GrlocNet, config: &NetConfig, norm: SceneNorm, weights: AdaptiveWeights) -> State {
     // Plain SGD (no momentum): the parameter change is exactly -lr * gradient.
@@ -23,6 +31,7 @@ fn state(net: GrlocNet, config: &NetConfig, norm: SceneNorm, weights: AdaptiveWe
 
 #[test]
 fn two_shards_give_the_whole_batch_gradient() {
+    let _serial = serial();
     // [synthetic x4, real x4], the layout of a training batch.
     let domains = [[Domain::Synthetic; 4], [Domain::Real; 4]].concat();
     let (items, norm) = random_items(11, &domains);
@@ -63,11 +72,16 @@ fn two_shards_give_the_whole_batch_gradient() {
     assert!(differs > 100.0 * worst.max(1e-9), "half the batch gives the same gradient ({differs:e})");
 }
 
+/// Rounding of a step `10 * (w1 - w0)` against `w10 - w0` read off f32 weights, in ulps of the
+/// weight: half an ulp in each stored weight, ten times over in the scaled step, and a margin.
+const F32_STEP_ULPS: f64 = 8.0;
+
 /// With plain SGD a parameter moves by `-lr * gradient`, so `--domain-lr-mult k` must move
 /// every domain-classifier weight exactly `k` times as far as `k = 1` does, and every other
 /// weight exactly as far.
 #[test]
 fn the_domain_lr_multiplier_scales_the_classifiers_step_and_nothing_else() {
+    let _serial = serial();
     let domains = [[Domain::Synthetic; 2], [Domain::Real; 2]].concat();
     let (items, norm) = random_items(12, &domains);
     let refs: Vec<&Item> = items.iter().collect();
@@ -87,11 +101,22 @@ fn the_domain_lr_multiplier_scales_the_classifiers_step_and_nothing_else() {
     let mut domain_moved = 0.0;
     for b in 0..s0.net.branches.len() {
         let before = flatten_module(&s0.net.branches[b].domain);
-        let (d1, d10) = (delta(flatten_module(&one.branches[b].domain), before.clone()), delta(flatten_module(&ten.branches[b].domain), before));
+        let (d1, d10) = (delta(flatten_module(&one.branches[b].domain), before.clone()), delta(flatten_module(&ten.branches[b].domain), before.clone()));
         let scale = d1.iter().fold(0.0f64, |m, x| m.max(x.abs()));
         assert!(scale > 0.0, "branch {b}: the classifier got no gradient");
-        let worst = d1.iter().zip(&d10).fold(0.0f64, |m, (x, y)| m.max((10.0 * x - y).abs()));
-        assert!(worst <= 1e-3 * scale, "branch {b}: classifier step x10 off by {worst:e} (step {scale:e})");
+        // A step is read off f32 weights, so each carries up to half an ulp of its weight, and
+        // ten times that in `10 * d1`: the bound allows for it (an ulp is at most EPSILON * |w|).
+        // Without it, session 44's CI rehearsal (this test racing the other for the seed, so
+        // other weights) had a step of 3.7e-5 come out 3.73e-8 off against a bound of
+        // 1e-3 * scale = 3.72e-8.
+        let (mut worst, mut raw) = (0.0f64, 0.0f64);
+        for ((x, y), w) in d1.iter().zip(&d10).zip(&before) {
+            let rounding = F32_STEP_ULPS * f64::from(f32::EPSILON) * f64::from(w.abs());
+            raw = raw.max((10.0 * x - y).abs());
+            worst = worst.max((10.0 * x - y).abs() - rounding);
+        }
+        eprintln!("branch {b}: classifier step {scale:e}, x10 off by {raw:e} ({worst:e} beyond f32 rounding)");
+        assert!(worst <= 1e-3 * scale, "branch {b}: classifier step x10 off by {worst:e} beyond f32 rounding (step {scale:e})");
         domain_moved += d1.iter().map(|x| x.abs()).sum::<f64>();
     }
     // The whole network: the steps differ by 9x the classifiers' step, so nothing else moved more.
