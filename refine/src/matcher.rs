@@ -205,8 +205,8 @@ impl LkWindow {
     /// level of a track reuses them.
     fn with_half_width(r: isize) -> Self {
         let n = ((2 * r + 1) * (2 * r + 1)) as usize;
-        let zeros = || Vec::with_capacity(n);
-        LkWindow { r, tpl: zeros(), gxs: zeros(), gys: zeros(), a: 0.0, b: 0.0, c: 0.0, det: 0.0 }
+        let empty = || Vec::with_capacity(n);
+        LkWindow { r, tpl: empty(), gxs: empty(), gys: empty(), a: 0.0, b: 0.0, c: 0.0, det: 0.0 }
     }
 
     /// Fills the window from `t` (gradients `gx`, `gy`) around `(x, y)`; false where its
