@@ -17,19 +17,39 @@ use crate::eval::{self, EvalArgs, SplitArg};
 use crate::model::Variant;
 use crate::train::{self, FitArgs};
 
-/// The table's rows in the paper's order: (label, variant, backbone override, no-DA).
-pub fn rows(backbone: &str) -> Vec<(&'static str, Variant, String, bool)> {
+/// One line of the paper's ablation table: the network it trains.
+#[derive(Clone, Debug)]
+pub struct TableRow {
+    pub label: &'static str,
+    pub variant: Variant,
+    /// The row's backbone: the table's, or its ViT twin for the "ViT" row.
+    pub backbone: String,
+    pub no_da: bool,
+}
+
+/// The table's rows in the paper's order.
+pub fn rows(backbone: &str) -> Vec<TableRow> {
     let vit = format!("vit-{}", backbone.trim_start_matches("vit-"));
+    let row = |label, variant, backbone: &str, no_da| TableRow { label, variant, backbone: backbone.to_string(), no_da };
     vec![
-        ("ViT", Variant::Grloc, vit, false),
-        ("W/o DA", Variant::Grloc, backbone.to_string(), true),
-        ("APR", Variant::Apr, backbone.to_string(), false),
-        ("GR-only", Variant::GrOnly, backbone.to_string(), false),
-        ("W/o point", Variant::NoPoint, backbone.to_string(), false),
-        ("W/o ray", Variant::NoRay, backbone.to_string(), false),
-        ("Share", Variant::Shared, backbone.to_string(), false),
-        ("GRLoc", Variant::Grloc, backbone.to_string(), false),
+        row("ViT", Variant::Grloc, &vit, false),
+        row("W/o DA", Variant::Grloc, backbone, true),
+        row("APR", Variant::Apr, backbone, false),
+        row("GR-only", Variant::GrOnly, backbone, false),
+        row("W/o point", Variant::NoPoint, backbone, false),
+        row("W/o ray", Variant::NoRay, backbone, false),
+        row("Share", Variant::Shared, backbone, false),
+        row("GRLoc", Variant::Grloc, backbone, false),
     ]
+}
+
+/// What a call does with one seed of one row.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+enum SeedTodo {
+    /// Asked for: trained (resumed, or restarted with `--restart`) unless finished.
+    Train,
+    /// Not asked for, and found finished with these settings: only scored (from its cache).
+    Finished,
 }
 
 #[derive(Clone, Debug, clap::Args)]
@@ -141,19 +161,18 @@ pub fn run(args: &AblateArgs) -> Result<()> {
     }
     let asked_seeds: Vec<Option<u64>> = if args.seeds.is_empty() { vec![None] } else { args.seeds.iter().map(|&s| Some(s)).collect() };
     let mut results = Vec::new();
-    for (label, variant, backbone, no_da) in rows(&args.fit.backbone) {
-        let asked = args.only.is_empty() || args.only.iter().any(|o| o == label);
-        // (seed, asked for): only what was asked for is trained (or restarted with --restart).
-        let mut seeds: Vec<(Option<u64>, bool)> = if asked { asked_seeds.iter().map(|&s| (s, true)).collect() } else { Vec::new() };
-        for seed in trained_seeds(args, label)? {
-            if !seeds.iter().any(|(s, _)| *s == seed) && train::is_finished(&row_fit_args(args, label, variant, &backbone, no_da, seed))? {
-                eprintln!("== {label}{}: trained before in {} with these settings; in the table", seed.map(|s| format!(" seed {s}")).unwrap_or_default(), args.fit.out.display());
-                seeds.push((seed, false));
+    for row in rows(&args.fit.backbone) {
+        let asked = args.only.is_empty() || args.only.iter().any(|o| o == row.label);
+        let mut seeds: Vec<(Option<u64>, SeedTodo)> = if asked { asked_seeds.iter().map(|&s| (s, SeedTodo::Train)).collect() } else { Vec::new() };
+        for seed in trained_seeds(args, row.label)? {
+            if !seeds.iter().any(|(s, _)| *s == seed) && train::is_finished(&row_fit_args(args, &row, seed))? {
+                eprintln!("== {}{}: trained before in {} with these settings; in the table", row.label, seed.map(|s| format!(" seed {s}")).unwrap_or_default(), args.fit.out.display());
+                seeds.push((seed, SeedTodo::Finished));
             }
         }
         seeds.sort();
-        for (seed, asked) in seeds {
-            results.push(train_and_score(args, label, variant, &backbone, no_da, seed, asked)?);
+        for (seed, todo) in seeds {
+            results.push(train_and_score(args, &row, seed, todo)?);
         }
     }
     write_outputs(&args.fit.out, &results)
@@ -188,28 +207,27 @@ fn trained_seeds(args: &AblateArgs, label: &str) -> Result<Vec<Option<u64>>> {
 }
 
 /// `trainer fit`'s settings for one row at one seed: the table's, with the row's network.
-fn row_fit_args(args: &AblateArgs, label: &str, variant: Variant, backbone: &str, no_da: bool, seed: Option<u64>) -> FitArgs {
+fn row_fit_args(args: &AblateArgs, row: &TableRow, seed: Option<u64>) -> FitArgs {
     FitArgs {
-        out: row_dir(args, label, seed),
-        variant,
-        backbone: backbone.to_string(),
-        no_da,
+        out: row_dir(args, row.label, seed),
+        variant: row.variant,
+        backbone: row.backbone.clone(),
+        no_da: row.no_da,
         seed: seed.unwrap_or(args.fit.seed),
         ..args.fit.clone()
     }
 }
 
-/// One row at one seed: `trainer fit` (resumed, or skipped when already finished;
-/// `--restart` only where `asked` for), then `trainer eval` on the test split unless this
-/// checkpoint was scored with the same settings before.
-#[allow(clippy::too_many_arguments)]
-fn train_and_score(args: &AblateArgs, label: &str, variant: Variant, backbone: &str, no_da: bool, seed: Option<u64>, asked: bool) -> Result<Row> {
-    let mut fit = row_fit_args(args, label, variant, backbone, no_da, seed);
-    fit.restart &= asked;
+/// One row at one seed: `trainer fit` where `todo` says to train (resumed, or restarted
+/// with `--restart`; skipped when already finished), then `trainer eval` on the test split
+/// unless this checkpoint was scored with the same settings before.
+fn train_and_score(args: &AblateArgs, table_row: &TableRow, seed: Option<u64>, todo: SeedTodo) -> Result<Row> {
+    let TableRow { label, variant, ref backbone, no_da } = *table_row;
+    let fit = row_fit_args(args, table_row, seed);
     let out = fit.out.clone();
     let seed_note = seed.map(|s| format!(" --seed {s}")).unwrap_or_default();
     eprintln!("== {label}: trainer fit --variant {} --backbone {backbone}{}{seed_note}", variant.as_str(), if no_da { " --no-da" } else { "" });
-    if fit.restart || !train::is_finished(&fit)? {
+    if todo == SeedTodo::Train && (fit.restart || !train::is_finished(&fit)?) {
         train::run(&fit)?;
     }
     let poses = out.join("poses.json");
@@ -271,7 +289,8 @@ fn eval_key(eval_args: &EvalArgs, out: &Path) -> Result<Option<String>> {
     let mut files: Vec<(String, u64)> = Vec::new();
     for entry in std::fs::read_dir(&dir).with_context(|| format!("reading {}", dir.display()))? {
         let entry = entry.with_context(|| format!("reading {}", dir.display()))?;
-        files.push((entry.file_name().to_string_lossy().into_owned(), entry.metadata()?.len()));
+        let len = entry.metadata().with_context(|| format!("reading {}", entry.path().display()))?.len();
+        files.push((entry.file_name().to_string_lossy().into_owned(), len));
     }
     files.sort();
     for (name, len) in files {
