@@ -81,17 +81,32 @@ pub fn drop_path_seed(seed: u64, step: u64) -> u64 {
 pub fn optimisation_step(state: &mut State, items: &[&Item], n_main: usize, devices: &[Device], lr: f64, ctx: &StepContext) -> Result<(f32, Vec<(String, f32)>)> {
     anyhow::ensure!(!devices.is_empty(), "no training device");
     let k = devices.len().min(n_main).max(1);
-    if k == 1 {
-        let (images, targets) = data::batch(items, &ctx.norm, &devices[0]);
-        crate::model::swin_v2::seed_drop_path(ctx.drop_seed);
-        let pred = state.net.forward(images, ctx.lambda);
-        let (total, logged) = step_loss(&mut state.meta.weights, &pred, &targets, items, ctx)?;
-        let value = check_finite(loss::scalar(&total), &logged)?;
-        let grads = GradientsParams::from_grads(total.backward(), &state.net);
-        state.net = state.optim.step(step_lr(lr, ctx.domain_lr_mult), state.net.clone(), grads);
-        return Ok((value, logged));
-    }
-    let shards = shard_items(items, n_main, k);
+    let step = if k == 1 { one_device_step(state, items, &devices[0], ctx)? } else { data_parallel_step(state, items, n_main, &devices[..k], ctx)? };
+    state.net = state.optim.step(step_lr(lr, ctx.domain_lr_mult), state.net.clone(), step.grads);
+    Ok((step.value, step.logged))
+}
+
+/// The batch's gradient, loss and logged terms (the adaptive weights updated in `state`).
+struct StepGrads {
+    grads: GradientsParams,
+    value: f32,
+    logged: Vec<(String, f32)>,
+}
+
+/// Forward and backward of the whole batch on `device`.
+fn one_device_step(state: &mut State, items: &[&Item], device: &Device, ctx: &StepContext) -> Result<StepGrads> {
+    let (images, targets) = data::batch(items, &ctx.norm, device);
+    crate::model::swin_v2::seed_drop_path(ctx.drop_seed);
+    let pred = state.net.forward(images, ctx.lambda);
+    let (total, logged) = step_loss(&mut state.meta.weights, &pred, &targets, items, ctx)?;
+    let value = check_finite(loss::scalar(&total), &logged)?;
+    Ok(StepGrads { grads: GradientsParams::from_grads(total.backward(), &state.net), value, logged })
+}
+
+/// Forward and backward of one shard per device, each on its own thread and model fork; the
+/// gradients summed on `devices[0]`.
+fn data_parallel_step(state: &mut State, items: &[&Item], n_main: usize, devices: &[Device], ctx: &StepContext) -> Result<StepGrads> {
+    let shards = shard_items(items, n_main, devices.len());
     let results: Vec<Result<ShardOutput>> = std::thread::scope(|scope| {
         let handles: Vec<_> = shards
             .iter()
@@ -99,6 +114,7 @@ pub fn optimisation_step(state: &mut State, items: &[&Item], n_main: usize, devi
             .enumerate()
             .map(|(worker, (shard, device))| {
                 let (net, mut weights) = (state.net.clone(), state.meta.weights.clone());
+                // The shard's loss weighted by its share of the batch: the summed gradient is the batch's.
                 let share = shard.main as f32 / n_main as f32;
                 scope.spawn(move || -> Result<ShardOutput> {
                     let net = net.fork(device);
@@ -114,31 +130,34 @@ pub fn optimisation_step(state: &mut State, items: &[&Item], n_main: usize, devi
             .collect();
         handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(anyhow::anyhow!("a training worker panicked")))).collect()
     });
+    let outputs = results.into_iter().collect::<Result<Vec<ShardOutput>>>()?;
     let mut accumulator = GradientsAccumulator::<GrlocNet>::new();
-    let (mut value, mut first) = (0.0f32, None);
-    let mut other_weights = vec![];
-    for r in results {
-        let out = r?;
+    let mut value = 0.0f32;
+    let mut weights = Vec::with_capacity(outputs.len());
+    let mut logged = None;
+    for out in outputs {
         value += out.value;
         accumulator.accumulate(&state.net, out.grads);
-        if first.is_none() {
-            first = Some((out.logged, out.weights));
-        } else {
-            other_weights.push(out.weights);
-        }
+        weights.push(out.weights);
+        logged.get_or_insert(out.logged);
     }
-    let (logged, weights) = first.expect("k >= 2 shards");
-    state.meta.weights = weights;
-    // A term the first shard did not see (a domain absent from it) keeps another shard's weight.
-    for w in &other_weights {
-        for (slot, other) in state.meta.weights.weights.iter_mut().zip(w.weights) {
+    state.meta.weights = merged_weights(weights);
+    Ok(StepGrads { grads: accumulator.grads(), value, logged: logged.expect("k >= 2 shards") })
+}
+
+/// The adaptive loss weights after a data-parallel step: shard 0's, and for a term shard 0
+/// did not see (a domain absent from it), the first other shard's that did.
+fn merged_weights(shards: Vec<AdaptiveWeights>) -> AdaptiveWeights {
+    let mut shards = shards.into_iter();
+    let mut merged = shards.next().expect("k >= 2 shards");
+    for w in shards {
+        for (slot, other) in merged.weights.iter_mut().zip(w.weights) {
             if slot.is_none() {
                 *slot = other;
             }
         }
     }
-    state.net = state.optim.step(step_lr(lr, ctx.domain_lr_mult), state.net.clone(), accumulator.grads());
-    Ok((value, logged))
+    merged
 }
 
 struct Shard<'a> {
