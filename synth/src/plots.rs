@@ -7,6 +7,7 @@
 //! (axes, grid and lines only) and a warning is printed once. Every PNG is written atomically
 //! (`splat::output::write_png`).
 
+use std::ops::Range;
 use std::path::Path;
 use std::sync::OnceLock;
 
@@ -33,6 +34,10 @@ pub const FONT_CANDIDATES: &[&str] = &[
 pub const CDF_SIZE: (u32, u32) = (1200, 500);
 /// Size of a line-chart PNG.
 pub const LINE_SIZE: (u32, u32) = (900, 540);
+/// Layout shared by every chart: blank border, title size, height of the x-axis label band.
+const CHART_MARGIN_PX: u32 = 15;
+const TITLE_FONT_PX: u32 = 24;
+const X_LABEL_AREA_PX: u32 = 40;
 
 /// Registers a font under "sans-serif" once; `true` when chart text can be drawn.
 pub fn font_available() -> bool {
@@ -107,9 +112,9 @@ where
     let x_max = curves.iter().map(|(_, v)| quantile(v, 0.95)).fold(0.0f64, f64::max);
     let x_max = if x_max > 0.0 { x_max * 1.1 } else { 1.0 };
     let mut builder = ChartBuilder::on(area);
-    builder.margin(15);
+    builder.margin(CHART_MARGIN_PX);
     if text {
-        builder.x_label_area_size(40).y_label_area_size(50);
+        builder.x_label_area_size(X_LABEL_AREA_PX).y_label_area_size(50);
     }
     let mut chart = builder.build_cartesian_2d(0.0..x_max, 0.0..1.0).map_err(plot_err)?;
     let mut mesh = chart.configure_mesh();
@@ -160,7 +165,7 @@ fn draw_png(path: &Path, (w, h): (u32, u32), draw: impl FnOnce(&DrawingArea<BitM
 pub fn error_cdf_png(path: &Path, title: &str, curves: &[(&str, Vec<(f64, f64)>)]) -> Result<()> {
     let text = font_available();
     draw_png(path, CDF_SIZE, |root| {
-        let body = if text { root.titled(title, ("sans-serif", 24)).map_err(plot_err)? } else { root.clone() };
+        let body = if text { root.titled(title, ("sans-serif", TITLE_FONT_PX)).map_err(plot_err)? } else { root.clone() };
         let panels = body.split_evenly((1, 2));
         let t: Vec<(&str, Vec<f64>)> = curves.iter().map(|(n, e)| (*n, e.iter().map(|x| x.0).collect())).collect();
         let r: Vec<(&str, Vec<f64>)> = curves.iter().map(|(n, e)| (*n, e.iter().map(|x| x.1).collect())).collect();
@@ -179,25 +184,12 @@ pub fn line_chart_png(path: &Path, title: &str, y_label: &str, series: &[(&str, 
     if all.is_empty() {
         bail!("{}: no finite points to plot", path.display());
     }
-    let (mut x0, mut x1) = all.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.0), b.max(p.0)));
-    let (mut y0, mut y1) = all.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.1), b.max(p.1)));
-    if x1 <= x0 {
-        x0 -= 0.5;
-        x1 += 0.5;
-    }
-    // Within less than MIN_LOG_SPAN plotters' log axis has no ticks at all: plot linearly.
-    // (`keep` still drops the non-positive values a log chart was asked without.)
-    let log_y = log_y && y1 >= MIN_LOG_SPAN * y0;
-    if !log_y {
-        let pad = if y1 > y0 { 0.05 * (y1 - y0) } else { 0.5 };
-        y0 -= pad;
-        y1 += pad;
-    }
+    let (x, y, log_y) = line_ranges(&all, log_y);
     draw_png(path, LINE_SIZE, |root| {
         let mut builder = ChartBuilder::on(root);
-        builder.margin(15);
+        builder.margin(CHART_MARGIN_PX);
         if text {
-            builder.caption(title, ("sans-serif", 24)).x_label_area_size(40).y_label_area_size(70);
+            builder.caption(title, ("sans-serif", TITLE_FONT_PX)).x_label_area_size(X_LABEL_AREA_PX).y_label_area_size(70);
         }
         macro_rules! finish {
             ($chart:expr) => {{
@@ -225,9 +217,9 @@ pub fn line_chart_png(path: &Path, title: &str, y_label: &str, series: &[(&str, 
             }};
         }
         if log_y {
-            finish!(builder.build_cartesian_2d(x0..x1, (y0..y1).log_scale()).map_err(plot_err)?);
+            finish!(builder.build_cartesian_2d(x, y.log_scale()).map_err(plot_err)?);
         } else {
-            finish!(builder.build_cartesian_2d(x0..x1, y0..y1).map_err(plot_err)?);
+            finish!(builder.build_cartesian_2d(x, y).map_err(plot_err)?);
         }
         Ok(())
     })
@@ -235,6 +227,29 @@ pub fn line_chart_png(path: &Path, title: &str, y_label: &str, series: &[(&str, 
 
 /// Smallest ratio of the largest to the smallest value that a log-scale chart is drawn for.
 const MIN_LOG_SPAN: f64 = 3.0;
+/// Half the width of an axis whose points all share one value.
+const FLAT_AXIS_HALF_WIDTH: f64 = 0.5;
+/// Blank band above and below a linear y range, as a fraction of it.
+const Y_PAD_FRACTION: f64 = 0.05;
+
+/// A line chart's x and y ranges over `points` (all finite), and whether its y axis is a log
+/// one: within less than MIN_LOG_SPAN plotters' log axis has no ticks at all, so a narrower
+/// log chart is drawn linearly (its non-positive values still dropped by the caller).
+fn line_ranges(points: &[(f64, f64)], log_y: bool) -> (Range<f64>, Range<f64>, bool) {
+    let (mut x0, mut x1) = points.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.0), b.max(p.0)));
+    let (mut y0, mut y1) = points.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.1), b.max(p.1)));
+    if x1 <= x0 {
+        x0 -= FLAT_AXIS_HALF_WIDTH;
+        x1 += FLAT_AXIS_HALF_WIDTH;
+    }
+    let log_y = log_y && y1 >= MIN_LOG_SPAN * y0;
+    if !log_y {
+        let pad = if y1 > y0 { Y_PAD_FRACTION * (y1 - y0) } else { FLAT_AXIS_HALF_WIDTH };
+        y0 -= pad;
+        y1 += pad;
+    }
+    (x0..x1, y0..y1, log_y)
+}
 /// Significant digits of an axis tick label.
 const TICK_DIGITS: i32 = 3;
 
@@ -277,9 +292,9 @@ pub fn scatter_png(path: &Path, title: &str, x_label: &str, y_label: &str, serie
     let text = font_available();
     draw_png(path, SCATTER_SIZE, |root| {
         let mut builder = ChartBuilder::on(root);
-        builder.margin(15);
+        builder.margin(CHART_MARGIN_PX);
         if text {
-            builder.caption(title, ("sans-serif", 24)).x_label_area_size(40).y_label_area_size(60);
+            builder.caption(title, ("sans-serif", TITLE_FONT_PX)).x_label_area_size(X_LABEL_AREA_PX).y_label_area_size(60);
         }
         let mut chart = builder.build_cartesian_2d(-bx..bx, -by..by).map_err(plot_err)?;
         let mut mesh = chart.configure_mesh();
@@ -409,7 +424,7 @@ pub fn bar_pairs_png(path: &Path, title: &str, bars: &[Bar]) -> Result<()> {
     }
     let text = font_available();
     draw_png(path, BAR_SIZE, |root| {
-        let body = if text { root.titled(title, ("sans-serif", 24)).map_err(plot_err)? } else { root.clone() };
+        let body = if text { root.titled(title, ("sans-serif", TITLE_FONT_PX)).map_err(plot_err)? } else { root.clone() };
         let panels = body.split_evenly((1, 2));
         for (k, (panel, unit)) in panels.iter().zip(["median translation error (cm)", "median rotation error (deg)"]).enumerate() {
             draw_bar_panel(panel, unit, bars, k, text)?;
@@ -424,9 +439,9 @@ fn draw_bar_panel(panel: &DrawingArea<BitMapBackend<'_>, Shift>, unit: &str, bar
     let highest = values.iter().map(|(v, range)| range.map_or(*v, |r| r.1.max(*v))).fold(0.0f64, f64::max);
     let top = highest.max(1e-6) * 1.1;
     let mut builder = ChartBuilder::on(panel);
-    builder.margin(15);
+    builder.margin(CHART_MARGIN_PX);
     if text {
-        builder.caption(unit, ("sans-serif", 18)).x_label_area_size(40).y_label_area_size(60);
+        builder.caption(unit, ("sans-serif", 18)).x_label_area_size(X_LABEL_AREA_PX).y_label_area_size(60);
     }
     // One slot per bar, its label at the slot's centre.
     let mut chart = builder.build_cartesian_2d(BarSlots(bars.len()), 0.0..top).map_err(plot_err)?;
@@ -461,9 +476,24 @@ fn draw_bar_panel(panel: &DrawingArea<BitMapBackend<'_>, Shift>, unit: &str, bar
 
 #[cfg(test)]
 mod tests {
-    use super::{bar_pairs_png, colour, tick_label, Bar, BarSlots, BAR_SIZE};
+    use super::{bar_pairs_png, colour, line_ranges, tick_label, Bar, BarSlots, BAR_SIZE};
     use plotters::style::RGBColor;
     use plotters::coord::ranged1d::Ranged;
+
+    /// Ranges worked out by hand: 5 % padding on a linear y, none on a log one, a flat axis
+    /// widened by 0.5 each side, and a log axis asked for over less than 3x drawn linearly.
+    #[test]
+    fn line_chart_ranges_match_a_hand_computation() {
+        let close = |a: std::ops::Range<f64>, b: std::ops::Range<f64>| (a.start - b.start).abs() < 1e-12 && (a.end - b.end).abs() < 1e-12;
+        let (x, y, log) = line_ranges(&[(1.0, 2.0), (3.0, 4.0)], false);
+        assert!(close(x, 1.0..3.0) && close(y.clone(), 1.9..4.1) && !log, "{y:?}");
+        let (_, y, log) = line_ranges(&[(1.0, 2.0), (3.0, 4.0)], true);
+        assert!(!log && close(y, 1.9..4.1), "2x is too narrow for a log axis");
+        let (_, y, log) = line_ranges(&[(0.0, 1.0), (1.0, 10.0)], true);
+        assert!(log && close(y, 1.0..10.0));
+        let (x, y, log) = line_ranges(&[(2.0, 5.0)], false);
+        assert!(close(x, 1.5..2.5) && close(y, 4.5..5.5) && !log);
+    }
 
     #[test]
     fn ticks_read_as_written_by_hand() {
