@@ -78,43 +78,23 @@ fn synthetic_items(n: usize, width: usize, height: usize, grid: usize, norm: &Sc
         .collect()
 }
 
+/// Settings of the timed step that change its values but not its cost: a mid-ramp reversal
+/// strength, the post-warm-up exponent, a small learning rate.
+const BENCH_GRL_LAMBDA: f32 = 0.5;
+const BENCH_LP_EXPONENT: u32 = 2;
+const BENCH_LR: f64 = 1e-4;
+
 pub fn run(args: &BenchArgs) -> Result<()> {
     let net_config = NetConfig::new(args.variant, &args.backbone, args.grid, args.width, args.height).map_err(anyhow::Error::msg)?;
     let devices = args.backend.train_devices(&args.devices).map_err(anyhow::Error::msg)?;
-    let device = devices[0].clone();
     let norm = SceneNorm { centre: [0.0; 3], scale: 1.0 };
     let mut items = synthetic_items(args.batch_size, args.width, args.height, args.grid, &norm);
     items.sort_by_key(|i| i.domain != Domain::Synthetic);
-    let n_main = items.iter().filter(|i| i.domain == Domain::Synthetic).count();
-    let refs: Vec<&Item> = items.iter().collect();
-    let net = net_config.init(&device);
+    let net = net_config.init(&devices[0]);
     let params = net.num_params();
     let mut state = train::State::new(net, AdamWConfig::new().init(), &net_config, norm, String::new());
-    let ctx = train::StepContext { lambda: 0.5, grid: args.grid, p: 2, sw: train::switches(args.variant), norm, domain_weight: Some(train::DEFAULT_DOMAIN_WEIGHT), domain_lr_mult: train::DEFAULT_DOMAIN_LR_MULT, drop_seed: 0 };
-    let step = |state: &mut train::State| train::optimisation_step(state, &refs, n_main, &devices, 1e-4, &ctx).map(|_| ());
-    let t0 = Instant::now();
-    step(&mut state)?;
-    let first_step_s = t0.elapsed().as_secs_f64();
-    for _ in 1..args.warmup {
-        step(&mut state)?;
-    }
-    let t0 = Instant::now();
-    for _ in 0..args.reps {
-        step(&mut state)?;
-    }
-    let train_step_ms = t0.elapsed().as_secs_f64() * 1e3 / args.reps.max(1) as f64;
-
-    let infer_device = device.clone().without_autodiff();
-    let infer_net = state.net.valid();
-    let one = &items[..1];
-    for _ in 0..args.warmup {
-        crate::eval::predict(&infer_net, one, &norm, 1, &infer_device);
-    }
-    let t0 = Instant::now();
-    for _ in 0..args.reps {
-        crate::eval::predict(&infer_net, one, &norm, 1, &infer_device);
-    }
-    let infer_batch1_ms = t0.elapsed().as_secs_f64() * 1e3 / args.reps.max(1) as f64;
+    let (first_step_s, train_step_ms) = time_training(args, &mut state, &items, &devices)?;
+    let infer_batch1_ms = time_inference(args, &state, &items[..1], &devices[0]);
     let result = BenchResult {
         backbone: args.backbone.clone(),
         variant: args.variant.as_str().into(),
@@ -128,14 +108,61 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         train_step_ms,
         infer_batch1_ms,
     };
-    println!("| backbone | variant | backend | workers | input | batch | params | first step s | train step ms | infer b1 ms |");
-    println!("|---|---|---|---|---|---|---|---|---|---|");
-    println!(
-        "| {} | {} | {} | {} | {}x{} | {} | {} | {:.2} | {:.1} | {:.1} |",
-        result.backbone, result.variant, result.backend, result.devices, result.width, result.height, result.batch_size, result.params, result.first_step_s, result.train_step_ms, result.infer_batch1_ms
-    );
+    print_table(&result);
     if let Some(path) = &args.json {
         crate::write_file(path, serde_json::to_string_pretty(&result)?.as_bytes())?;
     }
     Ok(())
+}
+
+/// The first step's seconds (kernel compilation and tuning included) and the mean
+/// milliseconds of a step after the warm-up; `items` are renders first, then photos.
+fn time_training(args: &BenchArgs, state: &mut train::State, items: &[Item], devices: &[burn::tensor::Device]) -> Result<(f64, f64)> {
+    let n_main = items.iter().filter(|i| i.domain == Domain::Synthetic).count();
+    let refs: Vec<&Item> = items.iter().collect();
+    let ctx = train::StepContext {
+        lambda: BENCH_GRL_LAMBDA,
+        grid: args.grid,
+        p: BENCH_LP_EXPONENT,
+        sw: train::switches(args.variant),
+        norm: state.meta.norm,
+        domain_weight: Some(train::DEFAULT_DOMAIN_WEIGHT),
+        domain_lr_mult: train::DEFAULT_DOMAIN_LR_MULT,
+        drop_seed: 0,
+    };
+    let mut step = || train::optimisation_step(state, &refs, n_main, devices, BENCH_LR, &ctx).map(|_| ());
+    let t0 = Instant::now();
+    step()?;
+    let first_step_s = t0.elapsed().as_secs_f64();
+    for _ in 1..args.warmup {
+        step()?;
+    }
+    let t0 = Instant::now();
+    for _ in 0..args.reps {
+        step()?;
+    }
+    Ok((first_step_s, t0.elapsed().as_secs_f64() * 1e3 / args.reps.max(1) as f64))
+}
+
+/// Mean milliseconds of one batch-1 prediction after the warm-up.
+fn time_inference(args: &BenchArgs, state: &train::State, one: &[Item], device: &burn::tensor::Device) -> f64 {
+    let infer_device = device.clone().without_autodiff();
+    let net = state.net.valid();
+    for _ in 0..args.warmup {
+        crate::eval::predict(&net, one, &state.meta.norm, 1, &infer_device);
+    }
+    let t0 = Instant::now();
+    for _ in 0..args.reps {
+        crate::eval::predict(&net, one, &state.meta.norm, 1, &infer_device);
+    }
+    t0.elapsed().as_secs_f64() * 1e3 / args.reps.max(1) as f64
+}
+
+fn print_table(r: &BenchResult) {
+    println!("| backbone | variant | backend | workers | input | batch | params | first step s | train step ms | infer b1 ms |");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
+    println!(
+        "| {} | {} | {} | {} | {}x{} | {} | {} | {:.2} | {:.1} | {:.1} |",
+        r.backbone, r.variant, r.backend, r.devices, r.width, r.height, r.batch_size, r.params, r.first_step_s, r.train_step_ms, r.infer_batch1_ms
+    );
 }
