@@ -191,33 +191,50 @@ fn pipeline_end_to_end_on_a_tiny_procedural_scene() {
     let _ = std::fs::remove_dir_all(&run);
     pipeline(&run);
     check_outputs(&run);
+    a_rerun_reuses_every_stage(&run);
+    a_changed_setting_reruns_its_stage_and_the_later_ones(&run);
+    a_rebuilt_binary_reruns_its_stage_and_the_later_ones(&run);
+    init_from_reruns_the_training_only_from_the_other_runs_backbones(&run);
+    refinement_lowers_the_error_from_a_start_in_its_basin(&run);
+}
 
-    // A rerun reuses every stage and reproduces the same table.
-    let table = std::fs::read(run.join("results.md")).unwrap();
-    let log = pipeline(&run);
-    for s in STAGES {
-        assert!(log.contains(&format!("== {s}: done in an earlier run")), "{s} reran:\n{log}");
-    }
-    assert_eq!(std::fs::read(run.join("results.md")).unwrap(), table);
-
-    // A changed setting reruns its stage and the later ones, afresh, and reuses the rest.
-    let log = pipeline_with(&run, &[("EVAL_STRIDE", "2")]);
-    let (reused, rerun) = STAGES.split_at(STAGES.iter().position(|s| *s == "trainer-eval").unwrap());
+/// The stages before `first_rerun` were reused by the run that logged `log`, it and the ones
+/// after it rerun (`None`: every stage reused).
+fn assert_reused_before(log: &str, first_rerun: Option<&str>) {
+    let at = first_rerun.map_or(STAGES.len(), |f| STAGES.iter().position(|s| *s == f).unwrap());
+    let (reused, rerun) = STAGES.split_at(at);
     for s in reused {
         assert!(log.contains(&format!("== {s}: done in an earlier run")), "{s} reran:\n{log}");
     }
     for s in rerun {
         assert!(log.contains(&format!("== {s}: its settings, its program or an earlier stage changed")), "{s} was not rerun:\n{log}");
     }
+}
+
+fn test_frames(run: &Path) -> usize {
     let ds = synth::dataset::Dataset::load(&run.join("scene"), &synth::dataset::LoadOptions::default()).unwrap();
-    let test_frames = ds.frames(synth::dataset::Split::Test).len();
+    ds.frames(synth::dataset::Split::Test).len()
+}
+
+/// A rerun reuses every stage and reproduces the same table.
+fn a_rerun_reuses_every_stage(run: &Path) {
+    let table = std::fs::read(run.join("results.md")).unwrap();
+    assert_reused_before(&pipeline(run), None);
+    assert_eq!(std::fs::read(run.join("results.md")).unwrap(), table);
+}
+
+/// A changed setting reruns its stage and the later ones, afresh, and reuses the rest.
+fn a_changed_setting_reruns_its_stage_and_the_later_ones(run: &Path) {
+    assert_reused_before(&pipeline_with(run, &[("EVAL_STRIDE", "2")]), Some("trainer-eval"));
     for file in ["poses.json", "refined.json"] {
         let poses = read_poses(&run.join("grloc").join(file)).unwrap();
-        assert_eq!(poses.poses.len(), test_frames.div_ceil(2), "{file} after EVAL_STRIDE=2");
+        assert_eq!(poses.poses.len(), test_frames(run).div_ceil(2), "{file} after EVAL_STRIDE=2");
     }
+}
 
-    // A rebuilt binary reruns its stage and the later ones, though every command is the same:
-    // the binaries again, `refine` changed by one trailing byte (the ELF loader ignores it).
+/// A rebuilt binary reruns its stage and the later ones, though every command is the same:
+/// the binaries again, `refine` changed by one trailing byte (the ELF loader ignores it).
+fn a_rebuilt_binary_reruns_its_stage_and_the_later_ones(run: &Path) {
     let rebuilt = run.join("bin-rebuilt");
     std::fs::create_dir_all(&rebuilt).unwrap();
     for b in ["synth", "trainer", "splat"] {
@@ -228,38 +245,36 @@ fn pipeline_end_to_end_on_a_tiny_procedural_scene() {
     std::fs::write(rebuilt.join("refine"), refine).unwrap();
     use std::os::unix::fs::PermissionsExt;
     std::fs::set_permissions(rebuilt.join("refine"), std::fs::Permissions::from_mode(0o755)).unwrap();
-    let log = pipeline_with(&run, &[("EVAL_STRIDE", "2"), ("GRLOC_BIN", rebuilt.to_str().unwrap())]);
-    let (reused, rerun) = STAGES.split_at(STAGES.iter().position(|s| *s == "refine").unwrap());
-    for s in reused {
-        assert!(log.contains(&format!("== {s}: done in an earlier run")), "{s} reran:\n{log}");
-    }
-    for s in rerun {
-        assert!(log.contains(&format!("== {s}: its settings, its program or an earlier stage changed")), "{s} was not rerun:\n{log}");
-    }
+    let log = pipeline_with(run, &[("EVAL_STRIDE", "2"), ("GRLOC_BIN", rebuilt.to_str().unwrap())]);
+    assert_reused_before(&log, Some("refine"));
+}
 
-    // TRAIN_INIT_FROM starts the network from another run's backbones (a copy of this one's
-    // network: the stage empties its own folder first): the fit and render are reused, the
-    // training and what follows it rerun.
+/// TRAIN_INIT_FROM starts the network from another run's backbones (a copy of this one's
+/// network: the stage empties its own folder first): the fit and render are reused, the
+/// training and what follows it rerun.
+fn init_from_reruns_the_training_only_from_the_other_runs_backbones(run: &Path) {
     let source = run.join("grloc-source");
     copy_dir(&run.join("grloc"), &source);
-    let log = pipeline_with(&run, &[("EVAL_STRIDE", "2"), ("TRAIN_INIT_FROM", source.to_str().unwrap())]);
+    let log = pipeline_with(run, &[("EVAL_STRIDE", "2"), ("TRAIN_INIT_FROM", source.to_str().unwrap())]);
     for s in ["make-scene", "init", "fit", "render"] {
         assert!(log.contains(&format!("== {s}: done in an earlier run")), "{s} reran:\n{log}");
     }
     assert!(log.contains("== trainer-fit: its settings, its program or an earlier stage changed"), "trainer-fit was not rerun:\n{log}");
     assert!(log.contains("backbones and necks loaded"), "the network did not start from TRAIN_INIT_FROM:\n{log}");
-    assert_eq!(read_poses(&run.join("grloc/poses.json")).unwrap().poses.len(), test_frames.div_ceil(2));
+    assert_eq!(read_poses(&run.join("grloc/poses.json")).unwrap().poses.len(), test_frames(run).div_ceil(2));
+}
 
-    // Refinement lowers the error from a start inside its basin. The network above is metres
-    // off (a few training steps), which no render-and-match recovers from, so the start here is
-    // the ground truth of every 2nd training frame moved 5 cm and turned 2 degrees, refined
-    // against the same fitted model by the same CLI. This small model (~22 dB, 200 steps)
-    // gives >= 20 inliers on only some frames (6 of 26 when this test was written) and its
-    // rendered depth is ~7 cm off, so the lifted points move the translation both ways (mean
-    // 5.000 -> 4.6..5.06 cm over runs) while the rotation improves on every refined frame. So:
-    // frames without enough inliers keep their start exactly, the mean rotation error falls, and
-    // the mean translation error may not grow by more than 5 %. (With the 320x240, 20k-Gaussian
-    // model of BENCHMARKS.md the same start falls to 4.3 cm / 1.46 deg median.)
+/// Refinement lowers the error from a start inside its basin. The pipeline's network is metres
+/// off (a few training steps), which no render-and-match recovers from, so the start here is
+/// the ground truth of every 2nd training frame moved 5 cm and turned 2 degrees, refined
+/// against the same fitted model by the same CLI. This small model (~22 dB, 200 steps)
+/// gives >= 20 inliers on only some frames (6 of 26 when this test was written) and its
+/// rendered depth is ~7 cm off, so the lifted points move the translation both ways (mean
+/// 5.000 -> 4.6..5.06 cm over runs) while the rotation improves on every refined frame. So:
+/// frames without enough inliers keep their start exactly, the mean rotation error falls, and
+/// the mean translation error may not grow by more than 5 %. (With the 320x240, 20k-Gaussian
+/// model of BENCHMARKS.md the same start falls to 4.3 cm / 1.46 deg median.)
+fn refinement_lowers_the_error_from_a_start_in_its_basin(run: &Path) {
     let out = run.join("perturbed.json");
     let status = Command::new(bin_dir().join("refine"))
         .args(["--perturb-from-gt", "5", "2", "--split", "train", "--train-stride", "2", "--examples", "0"])
