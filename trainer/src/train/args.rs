@@ -2,6 +2,7 @@
 //! each variant trains at.
 use std::path::PathBuf;
 
+use anyhow::Result;
 use serde::{Deserialize, Serialize};
 
 use crate::backend::BackendKind;
@@ -174,6 +175,18 @@ pub struct FitArgs {
 }
 
 impl FitArgs {
+    /// Refuses, by flag, a setting out of its range, before any data is read.
+    pub fn check(&self) -> Result<()> {
+        anyhow::ensure!(self.jitter.is_finite() && self.jitter >= 0.0, "--jitter {} must be a finite strength >= 0", self.jitter);
+        anyhow::ensure!(self.wb_jitter.is_finite() && (0.0..1.0).contains(&self.wb_jitter), "--wb-jitter {} must be a strength in [0, 1)", self.wb_jitter);
+        anyhow::ensure!(self.rot_aug.is_finite() && (0.0..90.0).contains(&self.rot_aug), "--rot-aug {} must be an angle in [0, 90) degrees", self.rot_aug);
+        anyhow::ensure!((0.0..=1.0).contains(&self.rot_aug_prob), "--rot-aug-prob {} must be a probability in [0, 1]", self.rot_aug_prob);
+        anyhow::ensure!(self.drop_path.is_finite() && (0.0..1.0).contains(&self.drop_path), "--drop-path {} must be a rate in [0, 1)", self.drop_path);
+        anyhow::ensure!(self.ema_decay.is_finite() && (0.0..1.0).contains(&self.ema_decay), "--ema-decay {} must be in [0, 1) (0: no weight average)", self.ema_decay);
+        anyhow::ensure!(self.domain_lr_mult.is_finite() && self.domain_lr_mult > 0.0, "--domain-lr-mult {} must be a positive number", self.domain_lr_mult);
+        Ok(())
+    }
+
     /// `--lr`, or the variant's default.
     pub fn peak_lr(&self) -> f64 {
         self.lr.unwrap_or_else(|| default_lr(self.variant))

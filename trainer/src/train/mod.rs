@@ -47,13 +47,7 @@ pub use step::{batch_terms, drop_path_seed, optimisation_step, step_lr, switches
 const MAX_VALIDATION_FRAMES: usize = 64;
 
 pub fn run(args: &FitArgs) -> Result<()> {
-    anyhow::ensure!(args.jitter.is_finite() && args.jitter >= 0.0, "--jitter {} must be a finite strength >= 0", args.jitter);
-    anyhow::ensure!(args.wb_jitter.is_finite() && (0.0..1.0).contains(&args.wb_jitter), "--wb-jitter {} must be a strength in [0, 1)", args.wb_jitter);
-    anyhow::ensure!(args.rot_aug.is_finite() && (0.0..90.0).contains(&args.rot_aug), "--rot-aug {} must be an angle in [0, 90) degrees", args.rot_aug);
-    anyhow::ensure!((0.0..=1.0).contains(&args.rot_aug_prob), "--rot-aug-prob {} must be a probability in [0, 1]", args.rot_aug_prob);
-    anyhow::ensure!(args.drop_path.is_finite() && (0.0..1.0).contains(&args.drop_path), "--drop-path {} must be a rate in [0, 1)", args.drop_path);
-    anyhow::ensure!(args.ema_decay.is_finite() && (0.0..1.0).contains(&args.ema_decay), "--ema-decay {} must be in [0, 1) (0: no weight average)", args.ema_decay);
-    anyhow::ensure!(args.domain_lr_mult.is_finite() && args.domain_lr_mult > 0.0, "--domain-lr-mult {} must be a positive number", args.domain_lr_mult);
+    args.check()?;
     let devices = args.backend.train_devices(&args.devices).map_err(anyhow::Error::msg)?;
     if let Some(n) = args.real_per_step {
         let k = devices.len().min(args.batch_size).max(1);
@@ -72,34 +66,42 @@ pub fn run(args: &FitArgs) -> Result<()> {
     let seconds_before = state.meta.curve.last().map_or(0.0, |c| c.seconds);
     for epoch in state.meta.epochs_done..args.epochs {
         let loss = train_epoch(args, &mut state, &sets, epoch, &devices, &bar)?;
-        let (val_t, val_r) = validate(state.ema.as_ref().map_or(&state.net, |e| &e.net), &state.meta.norm, &validation, &device);
-        let (raw_t, raw_r) = if state.ema.is_some() { validate(&state.net, &state.meta.norm, &validation, &device) } else { (None, None) };
-        let raw_note = raw_t.map(|t| format!(" (weight average; trained weights {t:.2} cm / {:.2} deg)", raw_r.unwrap_or(f64::NAN))).unwrap_or_default();
-        say(&bar, format!(
-            "epoch {:>3}/{}: loss {:.4}{}",
-            epoch + 1,
-            args.epochs,
-            loss.0,
-            val_t.map(|t| format!(", validation median {t:.2} cm / {:.2} deg{raw_note}", val_r.unwrap_or(f64::NAN))).unwrap_or_default()
-        ));
+        let point = epoch_point(&state, epoch, loss, &validation, &device, seconds_before + start.elapsed().as_secs_f64());
+        say(&bar, epoch_line(args, &point));
         state.meta.epochs_done = epoch + 1;
-        state.meta.curve.push(CurvePoint {
-            epoch: epoch + 1,
-            step: state.meta.step,
-            loss: loss.0,
-            terms: loss.1,
-            val_median_t_cm: val_t,
-            val_median_r_deg: val_r,
-            val_raw_median_t_cm: raw_t,
-            val_raw_median_r_deg: raw_r,
-            seconds: seconds_before + start.elapsed().as_secs_f64(),
-        });
+        state.meta.curve.push(point);
         state = save_checkpoint(&args.out, state)?;
         write_curve(&args.out, &state.meta.curve)?;
     }
     bar.finish_and_clear();
     println!("trained {} epochs ({} steps); checkpoint {}", state.meta.epochs_done, state.meta.step, args.out.join("checkpoint").display());
     Ok(())
+}
+
+/// The curve point closing `epoch` (0-based): its mean loss and last terms, and the validation
+/// medians of the weight average where one is kept (beside the trained weights') or else of
+/// the trained weights.
+fn epoch_point(state: &State, epoch: usize, loss: (f32, Vec<(String, f32)>), validation: &[Item], device: &Device, seconds: f64) -> CurvePoint {
+    let (val_t, val_r) = validate(state.ema.as_ref().map_or(&state.net, |e| &e.net), &state.meta.norm, validation, device);
+    let (raw_t, raw_r) = if state.ema.is_some() { validate(&state.net, &state.meta.norm, validation, device) } else { (None, None) };
+    CurvePoint {
+        epoch: epoch + 1,
+        step: state.meta.step,
+        loss: loss.0,
+        terms: loss.1,
+        val_median_t_cm: val_t,
+        val_median_r_deg: val_r,
+        val_raw_median_t_cm: raw_t,
+        val_raw_median_r_deg: raw_r,
+        seconds,
+    }
+}
+
+/// The line an epoch ends with: its loss and validation medians.
+fn epoch_line(args: &FitArgs, p: &CurvePoint) -> String {
+    let raw_note = p.val_raw_median_t_cm.map(|t| format!(" (weight average; trained weights {t:.2} cm / {:.2} deg)", p.val_raw_median_r_deg.unwrap_or(f64::NAN))).unwrap_or_default();
+    let validation = p.val_median_t_cm.map(|t| format!(", validation median {t:.2} cm / {:.2} deg{raw_note}", p.val_median_r_deg.unwrap_or(f64::NAN))).unwrap_or_default();
+    format!("epoch {:>3}/{}: loss {:.4}{validation}", p.epoch, args.epochs, p.loss)
 }
 
 /// Whether `args.out` holds a finished run of exactly these settings (its checkpoint's run
