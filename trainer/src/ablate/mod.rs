@@ -5,6 +5,8 @@
 //! reuses rows already trained (each row is a resumable fit) and scored (`ROW/score.json`).
 //! The table holds every row and seed the folder has finished with the same settings, not
 //! only those asked for this time.
+mod permutation;
+
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
@@ -39,7 +41,7 @@ pub fn rows(backbone: &str) -> Vec<TableRow> {
         row("W/o point", Variant::NoPoint, backbone, false),
         row("W/o ray", Variant::NoRay, backbone, false),
         row("Share", Variant::Shared, backbone, false),
-        row("GRLoc", Variant::Grloc, backbone, false),
+        row(BASE_LABEL, Variant::Grloc, backbone, false),
     ]
 }
 
@@ -108,7 +110,35 @@ struct Spread {
     max_t_cm: f64,
     min_r_deg: f64,
     max_r_deg: f64,
+    /// Against GRLoc's seeds (on every other label's mean, where both have seeds): the exact
+    /// two-sided permutation p of the difference of the means, and the smallest p their seed
+    /// counts allow.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    vs_grloc: Option<VsGrloc>,
 }
+
+/// A row's seeds against GRLoc's ([`permutation::permutation_p`] of each error's medians).
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq)]
+struct VsGrloc {
+    p_t: f64,
+    p_r: f64,
+    min_p: f64,
+}
+
+impl VsGrloc {
+    /// `None` for GRLoc itself, or where the splits are too many to enumerate.
+    fn of(group: &[&Row], grloc: &[&Row]) -> Option<VsGrloc> {
+        if group.first().is_none_or(|r| r.label == BASE_LABEL) {
+            return None;
+        }
+        let medians = |rows: &[&Row], f: fn(&Row) -> f64| rows.iter().map(|r| f(r)).collect::<Vec<f64>>();
+        let p = |f: fn(&Row) -> f64| permutation::permutation_p(&medians(group, f), &medians(grloc, f));
+        Some(VsGrloc { p_t: p(|r| r.median_t_cm)?, p_r: p(|r| r.median_r_deg)?, min_p: permutation::min_p(group.len(), grloc.len()) })
+    }
+}
+
+/// The row the others are tested against.
+const BASE_LABEL: &str = "GRLoc";
 
 impl Spread {
     fn of(group: &[&Row]) -> Spread {
@@ -116,7 +146,7 @@ impl Spread {
         let r: Vec<f64> = group.iter().map(|r| r.median_r_deg).collect();
         let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
         let max = |v: &[f64]| v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        Spread { seeds: group.len(), sd_t_cm: sample_sd(&t), sd_r_deg: sample_sd(&r), min_t_cm: min(&t), max_t_cm: max(&t), min_r_deg: min(&r), max_r_deg: max(&r) }
+        Spread { seeds: group.len(), sd_t_cm: sample_sd(&t), sd_r_deg: sample_sd(&r), min_t_cm: min(&t), max_t_cm: max(&t), min_r_deg: min(&r), max_r_deg: max(&r), vs_grloc: None }
     }
 }
 
@@ -159,9 +189,13 @@ pub fn run(args: &AblateArgs) -> Result<()> {
         // --no-da would be silently overridden row by row.
         bail!("trainer ablate: --no-da is set per row (the \"W/o DA\" row trains without DA, every other row with it); pick rows with --only, or train one variant without DA with `trainer fit --no-da`");
     }
+    let table = rows(&args.fit.backbone);
+    if let Some(unknown) = args.only.iter().find(|o| !table.iter().any(|r| r.label == o.as_str())) {
+        bail!("trainer ablate --only {unknown:?}: no such row; the rows are {}", table.iter().map(|r| format!("{:?}", r.label)).collect::<Vec<_>>().join(", "));
+    }
     let asked_seeds: Vec<Option<u64>> = if args.seeds.is_empty() { vec![None] } else { args.seeds.iter().map(|&s| Some(s)).collect() };
     let mut results = Vec::new();
-    for row in rows(&args.fit.backbone) {
+    for row in table {
         let asked = args.only.is_empty() || args.only.iter().any(|o| o == row.label);
         let mut seeds: Vec<(Option<u64>, SeedTodo)> = if asked { asked_seeds.iter().map(|&s| (s, SeedTodo::Train)).collect() } else { Vec::new() };
         for seed in trained_seeds(args, row.label)? {
@@ -319,6 +353,7 @@ fn cached_score(out: &Path, key: &str, label: &str, seed: Option<u64>) -> Option
 /// Each label's mean over its seeds (labels in first-seen order): the mean of the per-seed
 /// medians, with their spread, as BENCHMARKS.md reports a set of seeds.
 fn seed_means(rows: &[Row]) -> Vec<Row> {
+    let grloc: Vec<&Row> = rows.iter().filter(|r| r.label == BASE_LABEL).collect();
     let mut labels: Vec<&str> = Vec::new();
     for r in rows {
         if !labels.contains(&r.label.as_str()) {
@@ -330,13 +365,14 @@ fn seed_means(rows: &[Row]) -> Vec<Row> {
         .map(|label| {
             let group: Vec<&Row> = rows.iter().filter(|r| r.label == label).collect();
             let mean = |f: fn(&Row) -> f64| group.iter().map(|r| f(r)).sum::<f64>() / group.len() as f64;
+            let spread = Spread { vs_grloc: VsGrloc::of(&group, &grloc), ..Spread::of(&group) };
             Row {
                 seed: None,
                 median_t_cm: mean(|r| r.median_t_cm),
                 median_r_deg: mean(|r| r.median_r_deg),
                 within_5cm_5deg: mean(|r| r.within_5cm_5deg),
                 train_seconds: mean(|r| r.train_seconds),
-                spread: Some(Spread::of(&group)),
+                spread: Some(spread),
                 ..group[0].clone()
             }
         })
@@ -347,7 +383,7 @@ fn seed_means(rows: &[Row]) -> Vec<Row> {
 /// ablation has GRLoc at under half of APR's in both.
 fn grloc_over_apr(means: &[Row]) -> Option<(f64, f64)> {
     let find = |label: &str| means.iter().find(|r| r.label == label);
-    let (g, a) = (find("GRLoc")?, find("APR")?);
+    let (g, a) = (find(BASE_LABEL)?, find("APR")?);
     Some((g.median_t_cm / a.median_t_cm, g.median_r_deg / a.median_r_deg))
 }
 
@@ -357,15 +393,18 @@ fn grloc_over_apr(means: &[Row]) -> Option<(f64, f64)> {
 fn table_markdown(rows: &[Row]) -> String {
     let multi = rows.iter().any(|r| r.seed.is_some());
     let mut md = String::from(if multi {
-        "| | seed | median cm / deg | 5cm/5deg | sd cm / deg | range cm | range deg |\n|---|---|---|---|---|---|---|\n"
+        "| | seed | median cm / deg | 5cm/5deg | sd cm / deg | range cm | range deg | p vs GRLoc cm / deg (min) |\n|---|---|---|---|---|---|---|---|\n"
     } else {
         "| | median cm / deg | 5cm/5deg |\n|---|---|---|\n"
     });
     let line = |r: &Row, seed: &str| {
         let cells = format!("{:.2}/{:.2} | {:.1}% |", r.median_t_cm, r.median_r_deg, 100.0 * r.within_5cm_5deg);
         let spread = match &r.spread {
-            Some(s) => format!(" {:.2}/{:.2} | {:.2}-{:.2} | {:.2}-{:.2} |", s.sd_t_cm, s.sd_r_deg, s.min_t_cm, s.max_t_cm, s.min_r_deg, s.max_r_deg),
-            None => " | | |".to_string(),
+            Some(s) => {
+                let p = s.vs_grloc.map(|v| format!(" {:.3}/{:.3} ({:.3})", v.p_t, v.p_r, v.min_p)).unwrap_or_default();
+                format!(" {:.2}/{:.2} | {:.2}-{:.2} | {:.2}-{:.2} |{p} |", s.sd_t_cm, s.sd_r_deg, s.min_t_cm, s.max_t_cm, s.min_r_deg, s.max_r_deg)
+            }
+            None => " | | | |".to_string(),
         };
         if multi { format!("| {} | {seed} | {cells}{spread}\n", r.label) } else { format!("| {} | {cells}\n", r.label) }
     };
@@ -380,6 +419,9 @@ fn table_markdown(rows: &[Row]) -> String {
         }
         if let Some((t, r)) = grloc_over_apr(&means) {
             md.push_str(&format!("\nGRLoc / APR (seed means): {t:.2}x translation, {r:.2}x rotation\n"));
+        }
+        if means.iter().any(|r| r.spread.as_ref().is_some_and(|s| s.vs_grloc.is_some())) {
+            md.push_str("\np vs GRLoc: exact two-sided permutation test of the difference of the seed medians' means (every split of the pooled seeds); (min): the smallest p the two seed counts allow, 2 / C(m + n, m).\n");
         }
     }
     md
@@ -438,10 +480,15 @@ mod tests {
         let md = table_markdown(&rows);
         // sd of (100.9, 81.3, 105.3): mean 95.833, squared deviations 25.67 + 211.22 + 89.62
         // = 326.51, / 2 = 163.25, sqrt 12.78; of (17.94, 13.82, 16.57): 2.10.
-        assert!(md.contains("| GRLoc | mean of 3 | 95.83/16.11 | 0.0% | 12.78/2.10 | 81.30-105.30 | 13.82-17.94 |"), "{md}");
+        assert!(md.contains("| GRLoc | mean of 3 | 95.83/16.11 | 0.0% | 12.78/2.10 | 81.30-105.30 | 13.82-17.94 | |"), "{md}");
+        // APR's three seeds lie apart from GRLoc's in both errors: the observed split and its
+        // mirror are 2 of the C(6, 3) = 20, the floor for three seeds against three.
+        assert!(md.contains("| APR | mean of 3 | 154.43/76.25 | 0.0% |") && md.contains("| 0.100/0.100 (0.100) |"), "{md}");
+        assert_eq!(means[0].spread.as_ref().unwrap().vs_grloc, Some(VsGrloc { p_t: 0.1, p_r: 0.1, min_p: 0.1 }));
+        assert_eq!(means[1].spread.as_ref().unwrap().vs_grloc, None, "GRLoc is not tested against itself");
         let s = means[0].spread.as_ref().unwrap();
         assert_eq!((s.seeds, s.min_t_cm, s.max_t_cm, s.min_r_deg, s.max_r_deg), (3, 146.8, 161.8, 44.36, 95.54));
-        assert!(md.contains("| APR | 2 | 146.80/44.36 | 0.0% | | | |"), "{md}");
+        assert!(md.contains("| APR | 2 | 146.80/44.36 | 0.0% | | | | |"), "{md}");
         assert!(md.contains("GRLoc / APR (seed means): 0.62x translation, 0.21x rotation"), "{md}");
         // A label at one seed among them gets its line and no mean that repeats it.
         let mut with_one = rows.clone();
@@ -518,7 +565,7 @@ mod tests {
     }
 
     #[test]
-    fn a_global_no_da_is_refused_not_silently_overridden() {
+    fn a_global_no_da_and_an_unknown_row_are_refused_not_silently_ignored() {
         #[derive(clap::Parser)]
         struct Cli {
             #[command(flatten)]
@@ -528,6 +575,11 @@ mod tests {
         let cli = Cli::try_parse_from(["ablate", "--shards", "/nonexistent/shards", "--out", "/nonexistent/out", "--scene", "procedural", "--only", "APR", "--no-da"]).unwrap();
         let err = run(&cli.ablate).unwrap_err().to_string();
         assert!(err.contains("--no-da is set per row"), "{err}");
+        assert!(!std::path::Path::new("/nonexistent/out").exists());
+        // A misspelt row would train nothing and only re-print the table: it is refused by name.
+        let cli = Cli::try_parse_from(["ablate", "--shards", "/nonexistent/shards", "--out", "/nonexistent/out", "--scene", "procedural", "--only", "APR,W/o Ray"]).unwrap();
+        let err = run(&cli.ablate).unwrap_err().to_string();
+        assert!(err.contains("--only \"W/o Ray\": no such row") && err.contains("\"W/o ray\""), "{err}");
         assert!(!std::path::Path::new("/nonexistent/out").exists());
     }
 }
