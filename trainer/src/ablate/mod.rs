@@ -1,7 +1,8 @@
 //! `trainer ablate`: the paper's ablation table ("Ablation studies") on one scene: every row
 //! trained with `trainer fit`'s settings and evaluated on the same split, everything else
-//! equal. Writes `ablation.md` (the paper's layout: median cm / deg per row), `ablation.json`
-//! and `ablation.png` (bars; over several seeds, each mean with a whisker over its seeds), and
+//! equal. Writes `ablation.md` (the paper's layout: median cm / deg per row; over several
+//! seeds each row's mean, spread and [`permutation`] p against GRLoc), `ablation.json` and
+//! `ablation.png` (bars; over several seeds, each mean with a whisker over its seeds), and
 //! reuses rows already trained (each row is a resumable fit) and scored (`ROW/score.json`).
 //! The table holds every row and seed the folder has finished with the same settings, not
 //! only those asked for this time.
