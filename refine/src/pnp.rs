@@ -245,16 +245,38 @@ fn inliers_of(w2c: &DMat4, cam: &Camera, world: &[DVec3], image: &[DVec2], px: f
     (0..world.len()).filter(|&i| residual(w2c, cam, world[i], image[i]) <= px).collect()
 }
 
+/// The floor under [`PnpConfig::min_inliers`]: 6 matches give 12 equations for the pose's 6
+/// unknowns, so even the smallest accepted set over-determines it twice.
+const MIN_CORRESPONDENCES: usize = 6;
+/// Polish, re-select the inliers, and polish again on them (the module's doc).
+const POLISH_ROUNDS: usize = 2;
+
 /// PnP-RANSAC on `world` ↔ `image` (K's continuous pixel coordinates) for the intrinsics of
 /// `cam` (its pose is ignored), then the polish.
 pub fn solve(world: &[DVec3], image: &[DVec2], cam: &Camera, cfg: &PnpConfig) -> Result<PnpSolution, PnpFailure> {
     assert_eq!(world.len(), image.len());
-    let min = cfg.min_inliers.max(6);
+    let min = cfg.min_inliers.max(MIN_CORRESPONDENCES);
     if world.len() < min {
         return Err(PnpFailure::TooFewMatches { found: world.len(), min });
     }
-    // kornia works in f32: centre the world points so that f32 keeps sub-millimetre precision
-    // far from the origin.
+    let (mut w2c, mut inliers) = ransac(world, image, cam, cfg)?;
+    if inliers.len() < min {
+        return Err(PnpFailure::TooFewInliers { found: inliers.len(), min });
+    }
+    for _ in 0..POLISH_ROUNDS {
+        w2c = polish(&w2c, cam, world, image, &inliers, cfg);
+        inliers = inliers_of(&w2c, cam, world, image, cfg.reproj_px as f64);
+        if inliers.len() < min {
+            return Err(PnpFailure::TooFewInliers { found: inliers.len(), min });
+        }
+    }
+    let rmse_px = (inliers.iter().map(|&i| residual(&w2c, cam, world[i], image[i]).powi(2)).sum::<f64>() / inliers.len() as f64).sqrt();
+    Ok(PnpSolution { w2c, c2w: rigid_inverse(&w2c), inliers, rmse_px })
+}
+
+/// kornia's PnP-RANSAC (in f32): the world-to-camera pose and its consensus set.
+fn ransac(world: &[DVec3], image: &[DVec2], cam: &Camera, cfg: &PnpConfig) -> Result<(DMat4, Vec<usize>), PnpFailure> {
+    // Centred world points keep sub-millimetre precision in f32 far from the origin.
     let centre = world.iter().copied().sum::<DVec3>() / world.len() as f64;
     let w32: Vec<Vec3AF32> = world
         .iter()
@@ -279,27 +301,13 @@ pub fn solve(world: &[DVec3], image: &[DVec2], cam: &Camera, cfg: &PnpConfig) ->
     };
     let res = solve_pnp_ransac(&w32, &i32s, &k, None, PnPMethod::AP3P(AP3PParams { pick_lowest_rmse: true }), &params)
         .map_err(|e| PnpFailure::Ransac(e.to_string()))?;
-    let r = res.pose.rotation.0.to_cols_array();
+    let rot = DMat3::from_cols_array(&res.pose.rotation.0.to_cols_array().map(|v| v as f64));
     let t = &res.pose.translation;
-    let rot = DMat3::from_cols_array(&r.map(|v| v as f64));
     let t_centred = DVec3::new(t.x as f64, t.y as f64, t.z as f64);
     // x_cam = R (X - c) + t  =>  translation t - R c.
     let mut w2c = orthonormal(&DMat4::from_mat3(rot));
     w2c.w_axis = (t_centred - DMat3::from_mat4(w2c) * centre).extend(1.0);
-    if res.inliers.len() < min {
-        return Err(PnpFailure::TooFewInliers { found: res.inliers.len(), min });
-    }
-    let px = cfg.reproj_px as f64;
-    let mut inliers = res.inliers.clone();
-    for _ in 0..2 {
-        w2c = polish(&w2c, cam, world, image, &inliers, cfg);
-        inliers = inliers_of(&w2c, cam, world, image, px);
-        if inliers.len() < min {
-            return Err(PnpFailure::TooFewInliers { found: inliers.len(), min });
-        }
-    }
-    let rmse_px = (inliers.iter().map(|&i| residual(&w2c, cam, world[i], image[i]).powi(2)).sum::<f64>() / inliers.len() as f64).sqrt();
-    Ok(PnpSolution { w2c, c2w: rigid_inverse(&w2c), inliers, rmse_px })
+    Ok((w2c, res.inliers))
 }
 
 #[cfg(test)]
