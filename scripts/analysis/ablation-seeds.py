@@ -8,9 +8,10 @@ difference of means (every split of the pooled seed medians into two groups of t
 sizes; unpaired, so it asks only whether the seed medians of the two rows could be one
 population).
 
-The smallest p a permutation test can give is 2 / C(m + n, m): 0.10 for 3 seeds against 3,
-0.057 for 3 against 4, 0.029 for 4 against 4, 0.008 for 5 against 5: with three seeds a row
-against three or four, no difference can reach 5 %.
+The smallest p a permutation test can give is 2 / C(m + n, m) for m seeds against as many
+(the split that swaps the two groups is as extreme as the observed one) and 1 / C(m + n, m)
+otherwise: 0.10 for 3 seeds against 3, 0.029 for 3 against 4 and for 4 against 4, 0.008 for 5
+against 5: with three seeds a row against three, no difference can reach 5 %.
 
     python3 scripts/analysis/ablation-seeds.py [ablation.json] [--markdown OUT.md]"""
 import itertools, json, math, statistics as st, sys
@@ -58,7 +59,7 @@ def table(rows):
         shared = sorted(set(seeds) & set(base))
         wins_t = sum(seeds[s][0] < base[s][0] for s in shared)
         wins_r = sum(seeds[s][1] < base[s][1] for s in shared)
-        min_p = 2 / math.comb(len(t) + len(bt), len(t))
+        min_p = (2 if len(t) == len(bt) else 1) / math.comb(len(t) + len(bt), len(t))
         line += (f" {st.mean(t) - st.mean(bt):+.2f} / {st.mean(r) - st.mean(br):+.2f} |"
                  f" {wins_t} / {wins_r} of {len(shared)} |"
                  f" {perm_p(t, bt):.2f} / {perm_p(r, br):.2f} | {min(min_p, 1):.3f} |")

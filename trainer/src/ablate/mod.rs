@@ -422,7 +422,7 @@ fn table_markdown(rows: &[Row]) -> String {
             md.push_str(&format!("\nGRLoc / APR (seed means): {t:.2}x translation, {r:.2}x rotation\n"));
         }
         if means.iter().any(|r| r.spread.as_ref().is_some_and(|s| s.vs_grloc.is_some())) {
-            md.push_str("\np vs GRLoc: exact two-sided permutation test of the difference of the seed medians' means (every split of the pooled seeds); (min): the smallest p the two seed counts allow, 2 / C(m + n, m).\n");
+            md.push_str("\np vs GRLoc: exact two-sided permutation test of the difference of the seed medians' means (every split of the pooled seeds); (min): the smallest p the two seed counts allow (2 / C(m + n, m) for m seeds against as many, else 1 / C(m + n, m)).\n");
         }
     }
     md

@@ -13,9 +13,12 @@ fn binomial(n: u64, k: u64) -> u64 {
     (0..k).fold(1u64, |c, i| c.saturating_mul(n - i) / (i + 1))
 }
 
-/// The smallest p the test can give `m` values against `n`: 2 / C(m + n, m) (1 at most).
+/// The smallest p the test can give `m` values against `n`: 1 / C(m + n, m), the observed
+/// split alone as extreme, or 2 / C(m + n, m) when `m == n`, where the split that swaps the
+/// two groups is always as extreme (1 at most).
 pub fn min_p(m: usize, n: usize) -> f64 {
-    (2.0 / binomial((m + n) as u64, m as u64) as f64).min(1.0)
+    let extreme = if m == n { 2.0 } else { 1.0 };
+    (extreme / binomial((m + n) as u64, m as u64) as f64).min(1.0)
 }
 
 /// The share of the splits of `a` and `b` pooled into groups of their sizes whose
@@ -58,7 +61,10 @@ mod tests {
         assert_eq!(permutation_p(&[1.0], &[5.0]), Some(1.0));
         assert_eq!(permutation_p(&[], &[5.0]), None);
         assert_eq!(min_p(5, 5), 2.0 / 252.0);
-        assert_eq!(min_p(3, 4), 2.0 / 35.0);
+        assert_eq!(min_p(3, 4), 1.0 / 35.0);
+        // Three far above four: no other split of the seven is as far apart, not even the one
+        // with the three smallest values in the first group (its gap is smaller).
+        assert_eq!(permutation_p(&[10.0, 11.0, 12.0], &[1.0, 2.0, 3.0, 4.0]), Some(min_p(3, 4)));
         assert_eq!(min_p(1, 1), 1.0);
         assert_eq!(binomial(20, 10), 184_756);
         assert!(permutation_p(&[0.0; 11], &[0.0; 11]).is_none(), "C(22, 11) splits are over the cap");
