@@ -205,6 +205,66 @@ fn unsafe_member_names_and_oversized_members_are_rejected() {
     assert!(!dir.path().join("evil.json").exists() && !Path::new("/etc/evil.json").exists());
 }
 
+/// A tar written by the `tar` crate (not [`ShardWriter`]) holding a byte or two under each
+/// of `names`, or a symbolic link where the name starts with `@`.
+fn tar_of(path: &Path, names: &[&str]) {
+    let mut b = tar::Builder::new(std::fs::File::create(path).unwrap());
+    for name in names {
+        let mut h = tar::Header::new_ustar();
+        h.set_mode(0o644);
+        match name.strip_prefix('@') {
+            Some(link) => {
+                h.set_entry_type(tar::EntryType::Symlink);
+                h.set_size(0);
+                b.append_link(&mut h, link, "elsewhere").unwrap();
+            }
+            None => {
+                h.set_size(2);
+                b.append_data(&mut h, name, &b"{}"[..]).unwrap();
+            }
+        }
+    }
+    b.finish().unwrap();
+}
+
+/// The five members of sample `key`, in the writer's order.
+fn whole(key: &str) -> Vec<String> {
+    synth::shard::MEMBER_SUFFIXES.iter().map(|s| format!("{key}.{s}")).collect()
+}
+
+#[test]
+fn members_are_grouped_into_whole_samples_or_refused() {
+    let dir = TempDir::new("shard-grouping");
+    let path = dir.path().join("real-000000.tar");
+    let open = |names: Vec<String>| {
+        tar_of(&path, &names.iter().map(String::as_str).collect::<Vec<_>>());
+        ShardReader::open(&path, None).map(|r| r.remaining())
+    };
+    let refused = |names: Vec<String>| open(names).expect_err("refused").to_string();
+
+    // Two whole samples, with a member of a suffix the reader does not use among them.
+    let mut names = whole("a");
+    names.insert(2, "a.txt".into());
+    names.extend(whole("b"));
+    assert_eq!(open(names).unwrap(), 2);
+
+    // A sample that stops short: named by its first missing member, mid-shard and at the end.
+    let e = refused(["a.json", "a.rgb.png", "b.json"].map(String::from).to_vec());
+    assert!(e.contains("real-000000.tar: member a.depth.exr") && e.contains("missing from its sample"), "{e}");
+    let e = refused(vec!["a.json".into()]);
+    assert!(e.contains("member a.rgb.png") && e.contains("missing from its sample"), "{e}");
+
+    // A member twice, and a key that comes back after another sample.
+    let e = refused(["a.json", "a.json"].map(String::from).to_vec());
+    assert!(e.contains("member a.json") && e.contains("appears twice"), "{e}");
+    let e = refused([whole("a"), whole("b"), vec!["a.json".into()]].concat());
+    assert!(e.contains("member a.json") && e.contains("key a appears again after other samples"), "{e}");
+
+    // A link is not a member, whatever its name.
+    let e = refused([whole("a"), vec!["@b.json".into()]].concat());
+    assert!(e.contains("member b.json") && e.contains("only regular files"), "{e}");
+}
+
 #[test]
 fn load_samples_follows_the_manifest_and_refuses_an_unfinished_one() {
     let dir = TempDir::new("shard-manifest");

@@ -29,7 +29,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use glam::DVec3;
+use glam::{DMat3, DMat4, DVec3};
 
 use super::error::read_text;
 use super::{
@@ -89,39 +89,12 @@ pub fn stem_key(name: &str) -> String {
 
 /// Loads a Cambridge Landmarks scene.
 pub fn load(root: &Path, options: &LoadOptions) -> Result<Dataset, DatasetError> {
-    if options.poses == PoseChoice::Pgt {
-        return Err(DatasetError::Options(
-            "--poses pgt applies to 7-Scenes-layout scenes; Cambridge Landmarks poses come from dataset_{train,test}.txt".into(),
-        ));
-    }
-    if options.cambridge_height == 0 || options.cambridge_height > splat::camera::MAX_IMAGE_SIDE {
-        return Err(DatasetError::Options(format!(
-            "--cambridge-height {} is outside 1..={}",
-            options.cambridge_height,
-            splat::camera::MAX_IMAGE_SIDE
-        )));
-    }
+    check_options(options)?;
     let (train_stride, test_stride) = options.strides(Layout::Cambridge)?;
-    let nvm_path = root.join(NVM_FILE);
-    if !nvm_path.is_file() {
-        return Err(DatasetError::file(
-            &nvm_path,
-            "missing: Cambridge Landmarks focal lengths come from the scene's reconstruction.nvm",
-        ));
-    }
-    let nvm = read_nvm(&nvm_path)?;
+    let nvm = read_scene_nvm(root)?;
     let mut skipped = Vec::new();
-    let mut frames = [Vec::new(), Vec::new()];
-    for (k, (split, stride)) in [(Split::Train, train_stride), (Split::Test, test_stride)].into_iter().enumerate() {
-        let path = root.join(split_file(split));
-        for line in read_pose_list(&path)?.into_iter().step_by(stride) {
-            match frame(root, split, &line, &nvm, options.cambridge_height, &path)? {
-                Ok(f) => frames[k].push(f),
-                Err(reason) => skipped.push(SkippedFrame { name: line.name.clone(), split, reason }),
-            }
-        }
-    }
-    let [train, test] = frames;
+    let train = split_frames(root, Split::Train, train_stride, &nvm, options.cambridge_height, &mut skipped)?;
+    let test = split_frames(root, Split::Test, test_stride, &nvm, options.cambridge_height, &mut skipped)?;
     let positions: Vec<DVec3> = nvm.points.iter().map(|p| p.position).collect();
     Ok(Dataset {
         name: super::seven_scenes::scene_name(root),
@@ -139,6 +112,56 @@ pub fn load(root: &Path, options: &LoadOptions) -> Result<Dataset, DatasetError>
     })
 }
 
+/// Refuses the options that do not apply to this layout or that no image can take.
+fn check_options(options: &LoadOptions) -> Result<(), DatasetError> {
+    if options.poses == PoseChoice::Pgt {
+        return Err(DatasetError::Options(
+            "--poses pgt applies to 7-Scenes-layout scenes; Cambridge Landmarks poses come from dataset_{train,test}.txt".into(),
+        ));
+    }
+    if options.cambridge_height == 0 || options.cambridge_height > splat::camera::MAX_IMAGE_SIDE {
+        return Err(DatasetError::Options(format!(
+            "--cambridge-height {} is outside 1..={}",
+            options.cambridge_height,
+            splat::camera::MAX_IMAGE_SIDE
+        )));
+    }
+    Ok(())
+}
+
+/// The scene's `reconstruction.nvm`, which every frame needs for its focal length.
+fn read_scene_nvm(root: &Path) -> Result<Nvm, DatasetError> {
+    let nvm_path = root.join(NVM_FILE);
+    if !nvm_path.is_file() {
+        return Err(DatasetError::file(
+            &nvm_path,
+            "missing: Cambridge Landmarks focal lengths come from the scene's reconstruction.nvm",
+        ));
+    }
+    read_nvm(&nvm_path)
+}
+
+/// The frames of every `stride`-th line of `split`'s pose list; the lines left out go to
+/// `skipped` with their reasons.
+fn split_frames(
+    root: &Path,
+    split: Split,
+    stride: usize,
+    nvm: &Nvm,
+    target_height: u32,
+    skipped: &mut Vec<SkippedFrame>,
+) -> Result<Vec<Frame>, DatasetError> {
+    let list = root.join(split_file(split));
+    let mut frames = Vec::new();
+    for line in read_pose_list(&list)?.into_iter().step_by(stride) {
+        match frame(root, split, &line, nvm, target_height, &list)? {
+            Ok(f) => frames.push(f),
+            Err(reason) => skipped.push(SkippedFrame { name: line.name.clone(), split, reason }),
+        }
+    }
+    Ok(frames)
+}
+
 /// The frame of one pose line: `Ok(Err(reason))` when it is skipped.
 fn frame(
     root: &Path,
@@ -148,39 +171,53 @@ fn frame(
     target_height: u32,
     list: &Path,
 ) -> Result<Result<Frame, String>, DatasetError> {
-    let v = line.values;
-    if v.iter().any(|x| !x.is_finite()) {
-        return Ok(Err(format!("{}: line {}: the pose holds a non-finite value", list.display(), line.line)));
-    }
-    let centre = DVec3::new(v[0], v[1], v[2]);
-    let r_w2c = match pose::quat_wxyz_to_mat3([v[3], v[4], v[5], v[6]]) {
-        Ok(r) => r,
-        Err(e) => return Ok(Err(format!("{}: line {}: {e}", list.display(), line.line))),
+    let (r_w2c, centre) = match world_to_camera(line, list) {
+        Ok(pose) => pose,
+        Err(reason) => return Ok(Err(reason)),
     };
-    let t_w2c = -(r_w2c * centre);
-    if t_w2c.abs().max_element() > MAX_TRANSLATION {
-        return Ok(Err(format!(
-            "world-to-camera translation {t_w2c:?} exceeds {MAX_TRANSLATION} (outlier, as DSAC*/ACE skip)"
-        )));
-    }
     let Some(cam) = nvm.camera(&line.name) else {
         return Ok(Err(format!("not in {NVM_FILE}, so it has no focal length")));
     };
     let image = root.join(&line.name);
     let image_size = super::image_size(&image)?;
+    let c2w = pose::c2w_from_w2c_rotation_and_centre(r_w2c, centre);
+    let camera = resized_camera(c2w, cam.focal, image_size, target_height);
+    camera.validate().map_err(|e| DatasetError::line(list, line.line, format!("{}: {e}", line.name)))?;
+    let sequence = line.name.split('/').next().unwrap_or_default().to_string();
+    Ok(Ok(Frame { name: line.name.clone(), sequence, split, image, image_size, camera, depth: None }))
+}
+
+/// A pose line's world-to-camera rotation and camera centre, or why the frame has no usable
+/// pose (a non-finite value, a zero quaternion, an outlier translation).
+fn world_to_camera(line: &PoseLine, list: &Path) -> Result<(DMat3, DVec3), String> {
+    let v = line.values;
+    if v.iter().any(|x| !x.is_finite()) {
+        return Err(format!("{}: line {}: the pose holds a non-finite value", list.display(), line.line));
+    }
+    let centre = DVec3::new(v[0], v[1], v[2]);
+    let r_w2c = pose::quat_wxyz_to_mat3([v[3], v[4], v[5], v[6]])
+        .map_err(|e| format!("{}: line {}: {e}", list.display(), line.line))?;
+    let t_w2c = -(r_w2c * centre);
+    if t_w2c.abs().max_element() > MAX_TRANSLATION {
+        return Err(format!("world-to-camera translation {t_w2c:?} exceeds {MAX_TRANSLATION} (outlier, as DSAC*/ACE skip)"));
+    }
+    Ok((r_w2c, centre))
+}
+
+/// The camera of an image of `image_size` resized to [`target_size`]: the NVM's focal length
+/// (in pixels of the image on disk) scaled per axis, the principal point at the resized
+/// image's centre.
+fn resized_camera(c2w: DMat4, focal: f64, image_size: (u32, u32), target_height: u32) -> splat::camera::Camera {
     let (tw, th) = target_size(image_size.0, image_size.1, target_height);
-    let camera = splat::camera::Camera {
-        c2w: pose::c2w_from_w2c_rotation_and_centre(r_w2c, centre),
-        fx: cam.focal * tw as f64 / image_size.0 as f64,
-        fy: cam.focal * th as f64 / image_size.1 as f64,
+    splat::camera::Camera {
+        c2w,
+        fx: focal * tw as f64 / image_size.0 as f64,
+        fy: focal * th as f64 / image_size.1 as f64,
         cx: tw as f64 / 2.0,
         cy: th as f64 / 2.0,
         width: tw,
         height: th,
-    };
-    camera.validate().map_err(|e| DatasetError::line(list, line.line, format!("{}: {e}", line.name)))?;
-    let sequence = line.name.split('/').next().unwrap_or_default().to_string();
-    Ok(Ok(Frame { name: line.name.clone(), sequence, split, image, image_size, camera, depth: None }))
+    }
 }
 
 /// One line of a pose list.

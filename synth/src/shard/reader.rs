@@ -127,51 +127,84 @@ fn index(path: &Path) -> Result<Vec<SampleIndex>, ShardError> {
     let len = file.metadata().map_err(|e| ShardError::io(path, e))?.len();
     let mut archive = tar::Archive::new(file);
     let entries = archive.entries_with_seek().map_err(|e| ShardError::tar(path, format!("not a tar file: {e}")))?;
-    let mut samples: Vec<SampleIndex> = Vec::new();
-    let mut seen: HashSet<String> = HashSet::new();
+    let mut samples = SampleGrouper::default();
     let mut end = 0u64;
     for entry in entries {
         let entry = entry.map_err(|e| ShardError::tar(path, format!("bad tar header after byte {end}: {e}")))?;
-        let name = entry
-            .path()
-            .map_err(|e| ShardError::tar(path, format!("a member name is not a path: {e}")))?
-            .to_string_lossy()
-            .into_owned();
-        let kind = entry.header().entry_type();
-        if !(kind.is_file() || kind.is_contiguous()) {
-            return Err(ShardError::member(path, &name, format!("is a {kind:?} entry, only regular files belong in a shard")));
-        }
-        let (size, offset) = (entry.size(), entry.raw_file_position());
-        if size > len || offset.saturating_add(size) > len {
-            return Err(ShardError::member(path, &name, format!("claims {size} bytes at byte {offset}, the shard has {len}: truncated or corrupt")));
-        }
-        end = offset + size.div_ceil(TAR_BLOCK) * TAR_BLOCK;
-        let (key, suffix) = split_name(&name).map_err(|p| ShardError::member(path, &name, p))?;
-        let Some(slot) = MEMBER_SUFFIXES.iter().position(|s| *s == suffix) else {
-            continue; // WebDataset allows extra members; this reader does not need them.
-        };
-        if samples.last().is_none_or(|s| s.key != key) {
-            if !seen.insert(key.to_string()) {
-                return Err(ShardError::member(path, &name, format!("key {key} appears again after other samples")));
-            }
-            if let Some(prev) = samples.last() {
-                check_complete(path, prev)?;
-            }
-            samples.push(SampleIndex { key: key.to_string(), members: Default::default() });
-        }
-        let s = samples.last_mut().expect("pushed");
-        if s.members[slot].is_some() {
-            return Err(ShardError::member(path, &name, "appears twice"));
-        }
-        s.members[slot] = Some(Member { name, offset, size });
+        let member = member(path, &entry, len)?;
+        end = member.offset + member.size.div_ceil(TAR_BLOCK) * TAR_BLOCK;
+        samples.add(path, member)?;
     }
-    if let Some(last) = samples.last() {
-        check_complete(path, last)?;
-    }
+    let samples = samples.finish(path)?;
     if len < end + END_OF_ARCHIVE {
         return Err(ShardError::tar(path, format!("ends at byte {len} without the end-of-archive blocks: truncated")));
     }
     Ok(samples)
+}
+
+/// Where `entry`'s data lies in the shard of `len` bytes; refuses anything but a regular file
+/// and data that would run past the end of the file.
+fn member<R: Read>(path: &Path, entry: &tar::Entry<'_, R>, len: u64) -> Result<Member, ShardError> {
+    let name = entry
+        .path()
+        .map_err(|e| ShardError::tar(path, format!("a member name is not a path: {e}")))?
+        .to_string_lossy()
+        .into_owned();
+    let kind = entry.header().entry_type();
+    if !(kind.is_file() || kind.is_contiguous()) {
+        return Err(ShardError::member(path, &name, format!("is a {kind:?} entry, only regular files belong in a shard")));
+    }
+    let (size, offset) = (entry.size(), entry.raw_file_position());
+    if size > len || offset.saturating_add(size) > len {
+        return Err(ShardError::member(path, &name, format!("claims {size} bytes at byte {offset}, the shard has {len}: truncated or corrupt")));
+    }
+    Ok(Member { name, offset, size })
+}
+
+/// Groups members, in file order, into samples: WebDataset keeps a sample's members adjacent,
+/// so a key that comes back after another sample, or a member that comes twice, is an error.
+#[derive(Default)]
+struct SampleGrouper {
+    samples: Vec<SampleIndex>,
+    seen: HashSet<String>,
+}
+
+impl SampleGrouper {
+    fn add(&mut self, path: &Path, member: Member) -> Result<(), ShardError> {
+        let (key, suffix) = split_name(&member.name).map_err(|p| ShardError::member(path, &member.name, p))?;
+        let Some(slot) = MEMBER_SUFFIXES.iter().position(|s| *s == suffix) else {
+            return Ok(()); // WebDataset allows extra members; this reader does not need them.
+        };
+        if self.samples.last().is_none_or(|s| s.key != key) {
+            self.start(path, key.to_string(), &member.name)?;
+        }
+        let s = self.samples.last_mut().expect("started");
+        if s.members[slot].is_some() {
+            return Err(ShardError::member(path, &member.name, "appears twice"));
+        }
+        s.members[slot] = Some(member);
+        Ok(())
+    }
+
+    /// Opens the sample `key` (first seen in member `name`), after checking that the one
+    /// before it is complete.
+    fn start(&mut self, path: &Path, key: String, name: &str) -> Result<(), ShardError> {
+        if !self.seen.insert(key.clone()) {
+            return Err(ShardError::member(path, name, format!("key {key} appears again after other samples")));
+        }
+        if let Some(prev) = self.samples.last() {
+            check_complete(path, prev)?;
+        }
+        self.samples.push(SampleIndex { key, members: Default::default() });
+        Ok(())
+    }
+
+    fn finish(self, path: &Path) -> Result<Vec<SampleIndex>, ShardError> {
+        if let Some(last) = self.samples.last() {
+            check_complete(path, last)?;
+        }
+        Ok(self.samples)
+    }
 }
 
 fn check_complete(path: &Path, s: &SampleIndex) -> Result<(), ShardError> {
