@@ -547,15 +547,9 @@ fn read_vertices<R: BufRead>(
 ) -> Result<Gaussians, PlyError> {
     let path = || name.to_string();
     let k = sh_rest_coeffs(degree);
-    let mut g = Gaussians { sh_degree: degree, ..Default::default() };
     let chunk = (CHUNK_BYTES / stride.max(1)).max(1);
     let first = chunk.min(count);
-    g.means.reserve(first);
-    g.log_scales.reserve(first);
-    g.quats.reserve(first);
-    g.opacity_logits.reserve(first);
-    g.sh_dc.reserve(first);
-    g.sh_rest.reserve(first * k * 3);
+    let mut g = gaussians_with_capacity(degree, first);
     let mut buf = vec![0u8; first * stride];
     let mut vals = vec![0f32; fields.len()];
     let mut done = 0usize;
@@ -572,19 +566,44 @@ fn read_vertices<R: BufRead>(
             });
         }
         for (v, rec) in bytes.chunks_exact(stride).enumerate() {
-            for (slot, (f, out)) in fields.iter().zip(vals.iter_mut()).enumerate() {
-                let x = f.ty.decode(&rec[f.offset..]);
-                let x32 = x as f32;
-                if !x32.is_finite() {
-                    return Err(PlyError::NonFinite { path: path(), index: done + v, property: names[slot].clone(), value: x });
-                }
-                *out = x32;
-            }
+            decode_vertex(rec, fields, &mut vals).map_err(|(slot, value)| PlyError::NonFinite {
+                path: path(),
+                index: done + v,
+                property: names[slot].clone(),
+                value,
+            })?;
             push_vertex(&mut g, &vals, k);
         }
         done += n;
     }
     Ok(g)
+}
+
+/// An empty model of SH `degree` with room for `n` Gaussians (the first chunk: a header that
+/// claims more vertices than the file holds must not reserve their memory).
+fn gaussians_with_capacity(degree: u32, n: usize) -> Gaussians {
+    let mut g = Gaussians { sh_degree: degree, ..Default::default() };
+    g.means.reserve(n);
+    g.log_scales.reserve(n);
+    g.quats.reserve(n);
+    g.opacity_logits.reserve(n);
+    g.sh_dc.reserve(n);
+    g.sh_rest.reserve(n * sh_rest_coeffs(degree) * 3);
+    g
+}
+
+/// Decodes one vertex record `rec` into `vals` (f32, one per field), or gives the field
+/// index and value of the first that is not finite as f32.
+fn decode_vertex(rec: &[u8], fields: &[Field], vals: &mut [f32]) -> Result<(), (usize, f64)> {
+    for (slot, (f, out)) in fields.iter().zip(vals.iter_mut()).enumerate() {
+        let x = f.ty.decode(&rec[f.offset..]);
+        let x32 = x as f32;
+        if !x32.is_finite() {
+            return Err((slot, x));
+        }
+        *out = x32;
+    }
+    Ok(())
 }
 
 /// Appends one vertex's values, in [`required_names`] order (the PLY's SH rest is
