@@ -282,17 +282,28 @@ pub fn match_lk(render: &Gray, query: &Gray, points: &[[f32; 2]], cfg: &MatcherC
         .collect()
 }
 
+/// Half the side of BRIEF's 31x31 test patch (Calonder et al. 2010; ORB's patch size).
+const BRIEF_PATCH_HALF: i32 = 15;
+/// Corners nearer the border than this are not described: their test patch would leave the image.
+const BRIEF_PATCH_MARGIN: usize = BRIEF_PATCH_HALF as usize + 1;
+/// BRIEF compares smoothed pixels (Calonder et al. smooth with a 9x9 Gaussian); a box of this
+/// radius (5x5) stands in for it.
+const BRIEF_BLUR_RADIUS: usize = 2;
+/// The query's corners are found blind (no mask from the model), so it gets this many times the
+/// render's corner budget to give each render point a candidate.
+const QUERY_CORNER_FACTOR: usize = 2;
+
 /// BRIEF test pairs: 256 pairs of offsets in a 31x31 patch, isotropic Gaussian with
 /// sigma = patch / 5 (Calonder et al. 2010, sampling strategy G II), fixed seed.
 fn brief_pattern() -> Vec<[i32; 4]> {
-    const PATCH_HALF: f64 = 15.0;
+    let half = BRIEF_PATCH_HALF as f64;
     let mut rng = rand_pcg::Pcg64::seed_from_u64(0x42f1);
-    let sigma = 2.0 * PATCH_HALF / 5.0;
+    let sigma = 2.0 * half / 5.0;
     let mut normal = || {
         // Box-Muller.
         let (u1, u2): (f64, f64) = (rng.random_range(1e-12..1.0), rng.random_range(0.0..1.0));
         let z = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos() * sigma;
-        z.round().clamp(-PATCH_HALF, PATCH_HALF) as i32
+        z.round().clamp(-half, half) as i32
     };
     (0..256).map(|_| [normal(), normal(), normal(), normal()]).collect()
 }
@@ -317,50 +328,63 @@ fn hamming(a: &[u64; 4], b: &[u64; 4]) -> u32 {
     a.iter().zip(b).map(|(x, y)| (x ^ y).count_ones()).sum()
 }
 
-/// Shi-Tomasi + BRIEF matching, mutual nearest neighbours within `brief_radius_px`.
-pub fn match_brief(render: &Gray, query: &Gray, points: &[[f32; 2]], cfg: &MatcherConfig) -> Vec<Match> {
-    const PATCH_MARGIN: usize = 16;
-    let pattern = brief_pattern();
-    let prep = |g: &Gray| {
-        let g = if cfg.normalize_radius > 0 { g.normalized(cfg.normalize_radius) } else { g.clone() };
-        g.box_blur(2)
-    };
-    let (sr, sq) = (prep(render), prep(query));
-    let qcfg = MatcherConfig { max_corners: cfg.max_corners * 2, ..cfg.clone() };
-    let qpoints = corners(query, None, &qcfg, PATCH_MARGIN);
-    let dr: Vec<[u64; 4]> = points.iter().map(|p| brief_descriptor(&sr, *p, &pattern)).collect();
-    let dq: Vec<[u64; 4]> = qpoints.iter().map(|p| brief_descriptor(&sq, *p, &pattern)).collect();
-    let r2 = cfg.brief_radius_px * cfg.brief_radius_px;
-    let near = |a: [f32; 2], b: [f32; 2]| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) <= r2;
-    // Best and second best in each direction.
-    let best_of = |d: &[u64; 4], p: [f32; 2], cands: &[[u64; 4]], pos: &[[f32; 2]]| {
-        let mut best = (u32::MAX, usize::MAX);
-        let mut second = u32::MAX;
+/// The image BRIEF tests: contrast-normalised when `normalize_radius > 0` (render against
+/// photograph), then smoothed.
+fn brief_input(g: &Gray, normalize_radius: usize) -> Gray {
+    let g = if normalize_radius > 0 { g.normalized(normalize_radius) } else { g.clone() };
+    g.box_blur(BRIEF_BLUR_RADIUS)
+}
+
+/// The best and second-best Hamming distances from one descriptor to the candidates within
+/// the search radius; `best.1` is `usize::MAX` when none is.
+struct Nearest {
+    best: (u32, usize),
+    second: u32,
+}
+
+impl Nearest {
+    /// `d` at `p` against descriptors `cands` at `pos`, those within `sqrt(r2)` pixels only.
+    fn of(d: &[u64; 4], p: [f32; 2], cands: &[[u64; 4]], pos: &[[f32; 2]], r2: f32) -> Nearest {
+        let mut n = Nearest { best: (u32::MAX, usize::MAX), second: u32::MAX };
         for (j, c) in cands.iter().enumerate() {
-            if !near(p, pos[j]) {
+            if (p[0] - pos[j][0]).powi(2) + (p[1] - pos[j][1]).powi(2) > r2 {
                 continue;
             }
             let h = hamming(d, c);
-            if h < best.0 {
-                second = best.0;
-                best = (h, j);
-            } else if h < second {
-                second = h;
+            if h < n.best.0 {
+                n.second = n.best.0;
+                n.best = (h, j);
+            } else if h < n.second {
+                n.second = h;
             }
         }
-        (best, second)
-    };
-    let backward: Vec<usize> = dq.par_iter().zip(&qpoints).map(|(d, p)| best_of(d, *p, &dr, points).0 .1).collect();
+        n
+    }
+
+    /// Lowe's ratio test: the best clearly ahead of the second (or alone).
+    fn distinct(&self, ratio: f32) -> bool {
+        self.second == u32::MAX || (self.best.0 as f32) < ratio * self.second as f32
+    }
+}
+
+/// Shi-Tomasi + BRIEF matching, mutual nearest neighbours within `brief_radius_px`.
+pub fn match_brief(render: &Gray, query: &Gray, points: &[[f32; 2]], cfg: &MatcherConfig) -> Vec<Match> {
+    let pattern = brief_pattern();
+    let (sr, sq) = (brief_input(render, cfg.normalize_radius), brief_input(query, cfg.normalize_radius));
+    let qcfg = MatcherConfig { max_corners: cfg.max_corners * QUERY_CORNER_FACTOR, ..cfg.clone() };
+    let qpoints = corners(query, None, &qcfg, BRIEF_PATCH_MARGIN);
+    let dr: Vec<[u64; 4]> = points.iter().map(|p| brief_descriptor(&sr, *p, &pattern)).collect();
+    let dq: Vec<[u64; 4]> = qpoints.iter().map(|p| brief_descriptor(&sq, *p, &pattern)).collect();
+    let r2 = cfg.brief_radius_px * cfg.brief_radius_px;
+    let backward: Vec<usize> = dq.par_iter().zip(&qpoints).map(|(d, p)| Nearest::of(d, *p, &dr, points, r2).best.1).collect();
     dr.par_iter()
         .zip(points.par_iter())
         .enumerate()
         .filter_map(|(i, (d, p))| {
-            let ((h, j), second) = best_of(d, *p, &dq, &qpoints);
-            if j == usize::MAX || backward[j] != i {
-                return None;
-            }
-            let ratio_ok = second == u32::MAX || (h as f32) < cfg.brief_ratio * second as f32;
-            ratio_ok.then_some(Match { render: *p, query: qpoints[j] })
+            let n = Nearest::of(d, *p, &dq, &qpoints, r2);
+            let j = n.best.1;
+            let mutual = j != usize::MAX && backward[j] == i;
+            (mutual && n.distinct(cfg.brief_ratio)).then(|| Match { render: *p, query: qpoints[j] })
         })
         .collect()
 }
