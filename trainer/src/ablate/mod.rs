@@ -265,12 +265,11 @@ fn train_and_score(args: &AblateArgs, table_row: &TableRow, seed: Option<u64>, t
     if todo == SeedTodo::Train && (fit.restart || !train::is_finished(&fit)?) {
         train::run(&fit)?;
     }
-    let poses = out.join("poses.json");
     let eval_args = EvalArgs {
         network: eval::NetworkArgs { checkpoint: out.clone(), backend: args.fit.backend, weights: eval::WeightsArg::Ema },
         dataset: args.dataset.clone(),
         split: SplitArg::Test,
-        out: poses.clone(),
+        out: out.join("poses.json"),
     };
     let key = eval_key(&eval_args, &out)?;
     if let Some(row) = key.as_deref().and_then(|k| cached_score(&out, k, label, seed)) {
@@ -278,27 +277,33 @@ fn train_and_score(args: &AblateArgs, table_row: &TableRow, seed: Option<u64>, t
         return Ok(row);
     }
     eval::run(&eval_args)?;
-    let file = synth::poses::read_poses(&poses)?;
+    let row = scored_row(table_row, seed, &eval_args.out, &out)?;
+    if let Some(eval_key) = key {
+        let cached = CachedScore { eval_key, row: row.clone() };
+        crate::write_file(&out.join(SCORE_JSON), serde_json::to_string_pretty(&cached)?.as_bytes())?;
+    }
+    Ok(row)
+}
+
+/// The table's row for `table_row` at `seed`, from the poses `trainer eval` wrote and the
+/// training time in the checkpoint's curve (0 when the checkpoint has none).
+fn scored_row(table_row: &TableRow, seed: Option<u64>, poses: &Path, out: &Path) -> Result<Row> {
+    let file = synth::poses::read_poses(poses)?;
     let s: ErrorSummary = synth::poses::summarize(&file.errors());
-    let train_seconds = train::checkpoint_dir(&out)?.map(|dir| train::read_meta(&dir)).transpose()?.and_then(|m| m.curve.last().map(|c| c.seconds)).unwrap_or(0.0);
-    let row = Row {
-        label: label.to_string(),
+    let train_seconds = train::checkpoint_dir(out)?.map(|dir| train::read_meta(&dir)).transpose()?.and_then(|m| m.curve.last().map(|c| c.seconds)).unwrap_or(0.0);
+    Ok(Row {
+        label: table_row.label.to_string(),
         seed,
-        variant: variant.as_str().into(),
-        backbone: backbone.to_string(),
-        no_da,
+        variant: table_row.variant.as_str().into(),
+        backbone: table_row.backbone.to_string(),
+        no_da: table_row.no_da,
         median_t_cm: s.median_t_cm,
         median_r_deg: s.median_r_deg,
         within_5cm_5deg: s.within_5cm_5deg,
         frames: s.n,
         train_seconds,
         spread: None,
-    };
-    if let Some(eval_key) = key {
-        let cached = CachedScore { eval_key, row: row.clone() };
-        crate::write_file(&out.join(SCORE_JSON), serde_json::to_string_pretty(&cached)?.as_bytes())?;
-    }
-    Ok(row)
+    })
 }
 
 /// A row folder's score, kept beside its `poses.json` so that filling a table a row at a
