@@ -19,6 +19,7 @@ use synth::poses::ErrorSummary;
 use crate::eval::{self, EvalArgs, SplitArg};
 use crate::model::Variant;
 use crate::train::{self, FitArgs};
+use permutation::format_p;
 
 /// One line of the paper's ablation table: the network it trains.
 #[derive(Clone, Debug)]
@@ -407,7 +408,7 @@ fn table_markdown(rows: &[Row]) -> String {
         let cells = format!("{:.2}/{:.2} | {:.1}% |", r.median_t_cm, r.median_r_deg, 100.0 * r.within_5cm_5deg);
         let spread = match &r.spread {
             Some(s) => {
-                let p = s.vs_grloc.map(|v| format!(" {:.3}/{:.3} ({:.3})", v.p_t, v.p_r, v.min_p)).unwrap_or_default();
+                let p = s.vs_grloc.map(|v| format!(" {}/{} ({})", format_p(v.p_t), format_p(v.p_r), format_p(v.min_p))).unwrap_or_default();
                 format!(" {:.2}/{:.2} | {:.2}-{:.2} | {:.2}-{:.2} |{p} |", s.sd_t_cm, s.sd_r_deg, s.min_t_cm, s.max_t_cm, s.min_r_deg, s.max_r_deg)
             }
             None => " | | | |".to_string(),
@@ -489,7 +490,7 @@ mod tests {
         assert!(md.contains("| GRLoc | mean of 3 | 95.83/16.11 | 0.0% | 12.78/2.10 | 81.30-105.30 | 13.82-17.94 | |"), "{md}");
         // APR's three seeds lie apart from GRLoc's in both errors: the observed split and its
         // mirror are 2 of the C(6, 3) = 20, the floor for three seeds against three.
-        assert!(md.contains("| APR | mean of 3 | 154.43/76.25 | 0.0% |") && md.contains("| 0.100/0.100 (0.100) |"), "{md}");
+        assert!(md.contains("| APR | mean of 3 | 154.43/76.25 | 0.0% |") && md.contains("| 0.10/0.10 (0.10) |"), "{md}");
         assert_eq!(means[0].spread.as_ref().unwrap().vs_grloc, Some(VsGrloc { p_t: 0.1, p_r: 0.1, min_p: 0.1 }));
         assert_eq!(means[1].spread.as_ref().unwrap().vs_grloc, None, "GRLoc is not tested against itself");
         let s = means[0].spread.as_ref().unwrap();

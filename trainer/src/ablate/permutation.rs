@@ -48,9 +48,30 @@ pub fn permutation_p(a: &[f64], b: &[f64]) -> Option<f64> {
     Some(hits as f64 / splits as f64)
 }
 
+/// Significant digits a p value is written with: the floor for six seeds against eight,
+/// 1 / 3003, must not print as 0.
+const P_DIGITS: i32 = 2;
+
+/// `p` for a table: [`P_DIGITS`] significant digits, and at least two decimals (0.61, 0.016,
+/// 0.00033, 1.00).
+pub fn format_p(p: f64) -> String {
+    let decimals = if p > 0.0 && p.is_finite() { (P_DIGITS - 1 - p.log10().floor() as i32).max(2) } else { 2 };
+    format!("{p:.*}", decimals as usize)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn p_values_keep_two_significant_digits() {
+        assert_eq!(format_p(0.611), "0.61");
+        assert_eq!(format_p(0.0163), "0.016");
+        assert_eq!(format_p(min_p(6, 8)), "0.00033");
+        assert_eq!(format_p(0.1), "0.10");
+        assert_eq!(format_p(1.0), "1.00");
+        assert_eq!(format_p(0.0), "0.00");
+    }
 
     /// Cases worked out by hand: {1, 2} against {3, 4} has 6 splits, of which 2 (the
     /// observed and its mirror) are as far apart; equal values tie at every split.
