@@ -33,6 +33,13 @@ def perm_p(a, b):
     return hits / total
 
 
+def fmt_p(p):
+    """Two significant digits and at least two decimals, as `trainer ablate` writes p
+    (0.61, 0.016, 0.00033): a floor such as 1 / 3003 must not print as 0."""
+    decimals = max(2, 1 - math.floor(math.log10(p))) if p > 0 else 2
+    return f"{p:.{decimals}f}"
+
+
 def rows_by_label(path):
     rows = {}
     for r in json.load(open(path))["rows"]:
@@ -62,7 +69,7 @@ def table(rows):
         min_p = (2 if len(t) == len(bt) else 1) / math.comb(len(t) + len(bt), len(t))
         line += (f" {st.mean(t) - st.mean(bt):+.2f} / {st.mean(r) - st.mean(br):+.2f} |"
                  f" {wins_t} / {wins_r} of {len(shared)} |"
-                 f" {perm_p(t, bt):.2f} / {perm_p(r, br):.2f} | {min(min_p, 1):.3f} |")
+                 f" {fmt_p(perm_p(t, bt))} / {fmt_p(perm_p(r, br))} | {fmt_p(min(min_p, 1))} |")
         out.append(line)
     return "\n".join(out)
 
