@@ -10,9 +10,10 @@ use anyhow::{bail, Context, Result};
 use glam::DVec3;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
+use splat::camera::Camera;
 use splat::gaussians::{logit, rgb_to_sh_dc, sh_rest_coeffs, Gaussians};
 
-use crate::dataset::{Dataset, Split};
+use crate::dataset::{Dataset, DepthMap, Split};
 
 /// Initial opacity of every Gaussian (gsplat simple_trainer `init_opa`).
 pub const INIT_OPACITY: f32 = 0.1;
@@ -55,11 +56,7 @@ pub struct ColouredPoint {
 /// the training frames.
 pub fn dataset_points(ds: &Dataset, cfg: &InitConfig) -> Result<Vec<ColouredPoint>> {
     if !ds.points.is_empty() {
-        return Ok(ds
-            .points
-            .iter()
-            .map(|p| ColouredPoint { position: p.position, colour: p.color.map(|c| c as f32 / 255.0) })
-            .collect());
+        return Ok(ds.points.iter().map(|p| ColouredPoint { position: p.position, colour: p.color.map(|c| c as f32 / 255.0) }).collect());
     }
     if !ds.has_depth() {
         bail!("{}: the scene has neither depth maps nor SfM points to initialise from", ds.root.display());
@@ -67,35 +64,40 @@ pub fn dataset_points(ds: &Dataset, cfg: &InitConfig) -> Result<Vec<ColouredPoin
     let mut points = Vec::new();
     for frame in ds.frames(Split::Train) {
         let Some(depth) = frame.load_depth()? else { continue };
-        let rgb = frame.load_rgb()?;
-        let dc = depth.camera;
-        let rgb_cam = frame.camera;
-        for v in (0..depth.height).step_by(cfg.pixel_stride as usize) {
-            for u in (0..depth.width).step_by(cfg.pixel_stride as usize) {
-                let z = depth.metres[(v * depth.width + u) as usize] as f64;
-                if z <= 0.0 {
-                    continue;
-                }
-                let ray = DVec3::new((u as f64 + 0.5 - dc.cx) / dc.fx, (v as f64 + 0.5 - dc.cy) / dc.fy, 1.0);
-                let world = dc.c2w.transform_point3(ray * z);
-                // Colour where the point lands in the RGB camera (the same camera when registered).
-                let p_rgb = rgb_cam.w2c().transform_point3(world);
-                if p_rgb.z <= 0.0 {
-                    continue;
-                }
-                let (pu, pv) = (rgb_cam.fx * p_rgb.x / p_rgb.z + rgb_cam.cx, rgb_cam.fy * p_rgb.y / p_rgb.z + rgb_cam.cy);
-                if pu < 0.0 || pv < 0.0 || pu >= rgb.width() as f64 || pv >= rgb.height() as f64 {
-                    continue;
-                }
-                let px = rgb.get_pixel(pu as u32, pv as u32).0;
-                points.push(ColouredPoint { position: world, colour: px.map(|c| c as f32 / 255.0) });
-            }
-        }
+        back_project(&depth, &frame.load_rgb()?, &frame.camera, cfg.pixel_stride, &mut points);
     }
     if points.is_empty() {
         bail!("{}: no valid depth in the training frames", ds.root.display());
     }
     Ok(points)
+}
+
+/// Appends every `stride`-th pixel (in each axis) of `depth` that measured something, lifted
+/// into the world, with the colour of the `rgb` pixel it lands on through `rgb_cam` (the same
+/// camera when depth and colour are registered); points outside the colour image are dropped.
+fn back_project(depth: &DepthMap, rgb: &image::RgbImage, rgb_cam: &Camera, stride: u32, points: &mut Vec<ColouredPoint>) {
+    let dc = depth.camera;
+    let w2c_rgb = rgb_cam.w2c();
+    for v in (0..depth.height).step_by(stride as usize) {
+        for u in (0..depth.width).step_by(stride as usize) {
+            let z = depth.metres[(v * depth.width + u) as usize] as f64;
+            if z <= 0.0 {
+                continue;
+            }
+            let ray = DVec3::new((u as f64 + 0.5 - dc.cx) / dc.fx, (v as f64 + 0.5 - dc.cy) / dc.fy, 1.0);
+            let world = dc.c2w.transform_point3(ray * z);
+            let p_rgb = w2c_rgb.transform_point3(world);
+            if p_rgb.z <= 0.0 {
+                continue;
+            }
+            let (pu, pv) = (rgb_cam.fx * p_rgb.x / p_rgb.z + rgb_cam.cx, rgb_cam.fy * p_rgb.y / p_rgb.z + rgb_cam.cy);
+            if pu < 0.0 || pv < 0.0 || pu >= rgb.width() as f64 || pv >= rgb.height() as f64 {
+                continue;
+            }
+            let px = rgb.get_pixel(pu as u32, pv as u32).0;
+            points.push(ColouredPoint { position: world, colour: px.map(|c| c as f32 / 255.0) });
+        }
+    }
 }
 
 /// Mean squared distance of each point to its `KNN_NEIGHBOURS` nearest others, on a uniform
@@ -251,6 +253,38 @@ mod tests {
             let expected = (all[..KNN_NEIGHBOURS].iter().sum::<f64>() / KNN_NEIGHBOURS as f64).max(MIN_NEIGHBOUR_DIST2);
             assert!((d2[i] - expected).abs() <= 1e-12 * expected.max(1.0), "point {i}: {} vs {expected}", d2[i]);
         }
+    }
+
+    /// Depth lifted to the world lands back on its pixel centre at its depth (projected by
+    /// the camera's own `w2c`, not the lift's formula); a pixel with no depth gives no point,
+    /// and a colour camera that sees only part of the points keeps only those.
+    #[test]
+    fn back_projected_depth_reprojects_to_its_pixels_with_their_colours() {
+        let c2w = glam::DMat4::from_rotation_translation(glam::DQuat::from_euler(glam::EulerRot::YXZ, 0.4, -0.2, 0.1), DVec3::new(1.0, -2.0, 0.5));
+        let camera = Camera { c2w, fx: 10.0, fy: 12.0, cx: 4.0, cy: 3.0, width: 8, height: 6 };
+        let (w, h) = (8u32, 6u32);
+        let z_at = |u: u32, v: u32| if (u, v) == (2, 2) { 0.0 } else { 1.5 + 0.25 * u as f32 + 0.1 * v as f32 };
+        let depth = DepthMap { width: w, height: h, camera, metres: (0..h).flat_map(|v| (0..w).map(move |u| z_at(u, v))).collect() };
+        let rgb = image::RgbImage::from_fn(w, h, |u, v| image::Rgb([(u * 30) as u8, (v * 40) as u8, 7]));
+        let mut points = Vec::new();
+        back_project(&depth, &rgb, &camera, 2, &mut points);
+        let expected: Vec<(u32, u32)> = (0..h).step_by(2).flat_map(|v| (0..w).step_by(2).map(move |u| (u, v))).filter(|&p| p != (2, 2)).collect();
+        assert_eq!(points.len(), expected.len());
+        for (p, (u, v)) in points.iter().zip(expected) {
+            let c = camera.w2c().transform_point3(p.position);
+            assert!((c.z - z_at(u, v) as f64).abs() < 1e-6, "({u}, {v}): depth {}", c.z);
+            let (pu, pv) = (camera.fx * c.x / c.z + camera.cx, camera.fy * c.y / c.z + camera.cy);
+            assert!((pu - (u as f64 + 0.5)).abs() < 1e-6 && (pv - (v as f64 + 0.5)).abs() < 1e-6, "({u}, {v}) -> ({pu}, {pv})");
+            assert_eq!(p.colour, [u as f32 * 30.0 / 255.0, v as f32 * 40.0 / 255.0, 7.0 / 255.0]);
+        }
+        // A colour camera of half the width over the same pose: only the left half's points.
+        let narrow = Camera { width: 4, ..camera };
+        let mut left = Vec::new();
+        back_project(&depth, &image::imageops::crop_imm(&rgb, 0, 0, 4, h).to_image(), &narrow, 2, &mut left);
+        let kept: Vec<[f32; 3]> = left.iter().map(|p| p.colour).collect();
+        let left_half: Vec<[f32; 3]> = points.iter().filter(|p| p.colour[0] * 255.0 < 4.0 * 30.0).map(|p| p.colour).collect();
+        assert_eq!(kept, left_half, "u = 0 and 2 at v = 0, 2, 4, less the hole at (2, 2)");
+        assert_eq!(kept.len(), 5);
     }
 
     #[test]
