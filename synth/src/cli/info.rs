@@ -6,7 +6,7 @@ use std::io::Write;
 use anyhow::Result;
 use serde::Serialize;
 
-use crate::dataset::{Bounds, Dataset, DatasetArgs, Intrinsics, Layout, PoseSource, SkippedFrame, Split};
+use crate::dataset::{Bounds, Dataset, DatasetArgs, Frame, Intrinsics, Layout, PoseSource, SkippedFrame, Split};
 
 #[derive(Clone, Debug, clap::Args)]
 pub struct Args {
@@ -60,33 +60,6 @@ pub struct FrameInfo {
 
 impl Info {
     pub fn of(d: &Dataset, with_frames: bool) -> Info {
-        let split = |s: Split| {
-            let mut depth: Vec<Intrinsics> = Vec::new();
-            for f in d.frames(s) {
-                if let Some(k) = f.depth.as_ref().map(|r| Intrinsics::of(&r.camera)) {
-                    if !depth.contains(&k) {
-                        depth.push(k);
-                    }
-                }
-            }
-            SplitInfo {
-                frames: d.frames(s).len(),
-                stride: if s == Split::Train { d.train_stride } else { d.test_stride },
-                sequences: d.sequences(s),
-                intrinsics: d.distinct_intrinsics(s),
-                depth_intrinsics: depth,
-            }
-        };
-        let frames = with_frames.then(|| {
-            d.all_frames()
-                .map(|f| FrameInfo {
-                    name: f.name.clone(),
-                    split: f.split,
-                    pinhole: (&f.camera).into(),
-                    depth: f.depth.as_ref().map(|r| r.path.display().to_string()),
-                })
-                .collect()
-        });
         Info {
             name: d.name.clone(),
             root: d.root.display().to_string(),
@@ -95,14 +68,43 @@ impl Info {
             pose_source: d.pose_source,
             pose_source_description: d.pose_source.as_str().into(),
             convention: "opencv_c2w",
-            train: split(Split::Train),
-            test: split(Split::Test),
+            train: SplitInfo::of(d, Split::Train),
+            test: SplitInfo::of(d, Split::Test),
             depth: d.has_depth(),
             camera_bounds: Bounds::of_points(d.all_frames().map(|f| f.camera.centre())),
             scene_bounds: d.scene_bounds,
             points: d.points.len(),
             skipped: d.skipped.clone(),
-            frames,
+            frames: with_frames.then(|| d.all_frames().map(FrameInfo::of).collect()),
+        }
+    }
+}
+
+impl SplitInfo {
+    fn of(d: &Dataset, s: Split) -> SplitInfo {
+        let mut depth: Vec<Intrinsics> = Vec::new();
+        for k in d.frames(s).iter().filter_map(|f| f.depth.as_ref().map(|r| Intrinsics::of(&r.camera))) {
+            if !depth.contains(&k) {
+                depth.push(k);
+            }
+        }
+        SplitInfo {
+            frames: d.frames(s).len(),
+            stride: if s == Split::Train { d.train_stride } else { d.test_stride },
+            sequences: d.sequences(s),
+            intrinsics: d.distinct_intrinsics(s),
+            depth_intrinsics: depth,
+        }
+    }
+}
+
+impl FrameInfo {
+    fn of(f: &Frame) -> FrameInfo {
+        FrameInfo {
+            name: f.name.clone(),
+            split: f.split,
+            pinhole: (&f.camera).into(),
+            depth: f.depth.as_ref().map(|r| r.path.display().to_string()),
         }
     }
 }
