@@ -13,6 +13,9 @@ The smallest p a permutation test can give is 2 / C(m + n, m) for m seeds agains
 otherwise: 0.10 for 3 seeds against 3, 0.029 for 3 against 4 and for 4 against 4, 0.008 for 5
 against 5: with three seeds a row against three, no difference can reach 5 %.
 
+The spread column asks whether a row's seeds spread as GRLoc's do (Brown-Forsythe: the same
+permutation test on each seed's absolute deviation from its row's median).
+
     python3 scripts/analysis/ablation-seeds.py [ablation.json] [--markdown OUT.md]"""
 import itertools, json, math, statistics as st, sys
 
@@ -33,6 +36,13 @@ def perm_p(a, b):
     return hits / total
 
 
+def spread_p(a, b):
+    """Brown-Forsythe: whether two rows' seeds spread alike, as the permutation p of the mean
+    absolute deviations from each row's own median (robust to a row's outlying seed)."""
+    dev = lambda xs: [abs(x - st.median(xs)) for x in xs]
+    return perm_p(dev(a), dev(b))
+
+
 def fmt_p(p):
     """Two significant digits and at least two decimals, as `trainer ablate` writes p
     (0.61, 0.016, 0.00033): a floor such as 1 / 3003 must not print as 0."""
@@ -49,8 +59,8 @@ def rows_by_label(path):
 
 def table(rows):
     base = rows[BASE]
-    out = ["| row | seeds | mean cm (sd) | mean deg (sd) | - GRLoc cm / deg | beats GRLoc cm / deg (shared seeds) | perm p cm / deg | min p |",
-           "|---|---|---|---|---|---|---|---|"]
+    out = ["| row | seeds | mean cm (sd) | mean deg (sd) | - GRLoc cm / deg | beats GRLoc cm / deg (shared seeds) | perm p cm / deg | min p | spread p cm / deg |",
+           "|---|---|---|---|---|---|---|---|---|"]
     order = sorted(rows, key=lambda k: (k != BASE, st.mean(v[0] for v in rows[k].values())))
     for label in order:
         seeds = rows[label]
@@ -59,7 +69,7 @@ def table(rows):
         sd = lambda xs: f"{st.stdev(xs):.2f}" if len(xs) > 1 else "-"
         line = f"| {label} | {','.join(map(str, sorted(seeds)))} | {st.mean(t):.2f} ({sd(t)}) | {st.mean(r):.2f} ({sd(r)}) |"
         if label == BASE:
-            out.append(line + " | | | |")
+            out.append(line + " | | | | |")
             continue
         bt = [v[0] for v in base.values()]
         br = [v[1] for v in base.values()]
@@ -69,7 +79,8 @@ def table(rows):
         min_p = (2 if len(t) == len(bt) else 1) / math.comb(len(t) + len(bt), len(t))
         line += (f" {st.mean(t) - st.mean(bt):+.2f} / {st.mean(r) - st.mean(br):+.2f} |"
                  f" {wins_t} / {wins_r} of {len(shared)} |"
-                 f" {fmt_p(perm_p(t, bt))} / {fmt_p(perm_p(r, br))} | {fmt_p(min(min_p, 1))} |")
+                 f" {fmt_p(perm_p(t, bt))} / {fmt_p(perm_p(r, br))} | {fmt_p(min(min_p, 1))} |"
+                 f" {fmt_p(spread_p(t, bt))} / {fmt_p(spread_p(r, br))} |")
         out.append(line)
     return "\n".join(out)
 
