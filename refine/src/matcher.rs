@@ -282,7 +282,7 @@ pub fn match_lk(render: &Gray, query: &Gray, points: &[[f32; 2]], cfg: &MatcherC
         .collect()
 }
 
-/// Half the side of BRIEF's 31x31 test patch (Calonder et al. 2010; ORB's patch size).
+/// Half the side of the 31x31 test patch (ORB's, Rublee et al. 2011; BRIEF itself used 48x48).
 const BRIEF_PATCH_HALF: i32 = 15;
 /// Corners nearer the border than this are not described: their test patch would leave the image.
 const BRIEF_PATCH_MARGIN: usize = BRIEF_PATCH_HALF as usize + 1;
