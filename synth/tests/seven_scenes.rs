@@ -54,6 +54,10 @@ fn dslam_poses_intrinsics_splits_and_depth() {
         assert_eq!(depth.camera.c2w, f.camera.c2w);
     }
     assert!(d.has_depth());
+    // One camera of each kind, as worked out above.
+    let one = |k: Vec<synth::dataset::Intrinsics>| k.iter().map(|k| (k.fx, k.fy, k.cx, k.cy, k.width, k.height)).collect::<Vec<_>>();
+    assert_eq!(one(d.distinct_intrinsics(Split::Train)), [(52.5, 52.5, 32.0, 24.0, SIZE.0, SIZE.1)]);
+    assert_eq!(one(d.distinct_depth_intrinsics(Split::Test)), [(29.25, 29.25, 16.0, 12.0, DEPTH_SIZE.0, DEPTH_SIZE.1)]);
     // Strides are configurable.
     let all =
         Dataset::load(dir.path(), &LoadOptions { train_stride: Some(1), test_stride: Some(3), ..Default::default() })

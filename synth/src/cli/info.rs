@@ -82,18 +82,12 @@ impl Info {
 
 impl SplitInfo {
     fn of(d: &Dataset, s: Split) -> SplitInfo {
-        let mut depth: Vec<Intrinsics> = Vec::new();
-        for k in d.frames(s).iter().filter_map(|f| f.depth.as_ref().map(|r| Intrinsics::of(&r.camera))) {
-            if !depth.contains(&k) {
-                depth.push(k);
-            }
-        }
         SplitInfo {
             frames: d.frames(s).len(),
             stride: if s == Split::Train { d.train_stride } else { d.test_stride },
             sequences: d.sequences(s),
             intrinsics: d.distinct_intrinsics(s),
-            depth_intrinsics: depth,
+            depth_intrinsics: d.distinct_depth_intrinsics(s),
         }
     }
 }

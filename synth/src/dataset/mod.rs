@@ -505,14 +505,12 @@ impl Dataset {
 
     /// Distinct intrinsics among `split`'s frames, in first-seen order.
     pub fn distinct_intrinsics(&self, split: Split) -> Vec<Intrinsics> {
-        let mut out: Vec<Intrinsics> = Vec::new();
-        for f in self.frames(split) {
-            let k = Intrinsics::of(&f.camera);
-            if !out.contains(&k) {
-                out.push(k);
-            }
-        }
-        out
+        distinct(self.frames(split).iter().map(|f| Intrinsics::of(&f.camera)))
+    }
+
+    /// The distinct depth-camera intrinsics of `split`'s frames that have depth, in load order.
+    pub fn distinct_depth_intrinsics(&self, split: Split) -> Vec<Intrinsics> {
+        distinct(self.frames(split).iter().filter_map(|f| f.depth.as_ref().map(|r| Intrinsics::of(&r.camera))))
     }
 
     /// Sequence folders of `split`, in load order.
@@ -634,6 +632,17 @@ pub(crate) fn read_image(path: &Path) -> Result<image::DynamicImage, DatasetErro
         .map_err(|e| DatasetError::io(path, e))?
         .decode()
         .map_err(|e| DatasetError::image(path, format!("not a readable image: {e}")))
+}
+
+/// Each value once, in first-seen order (a scene has a handful of intrinsics, so a linear scan).
+fn distinct(values: impl Iterator<Item = Intrinsics>) -> Vec<Intrinsics> {
+    let mut out: Vec<Intrinsics> = Vec::new();
+    for k in values {
+        if !out.contains(&k) {
+            out.push(k);
+        }
+    }
+    out
 }
 
 #[cfg(test)]
