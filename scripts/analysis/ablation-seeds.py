@@ -14,9 +14,14 @@ otherwise: 0.10 for 3 seeds against 3, 0.029 for 3 against 4 and for 4 against 4
 against 5: with three seeds a row against three, no difference can reach 5 %.
 
 The spread column asks whether a row's seeds spread as GRLoc's do (Brown-Forsythe: the same
-permutation test on each seed's absolute deviation from its row's median).
+permutation test on each seed's absolute deviation from its row's median). The train s column
+is the mean of the seeds' training seconds, for comparisons at equal time.
 
-    python3 scripts/analysis/ablation-seeds.py [ablation.json] [--markdown OUT.md]"""
+Several tables can be read as one, each with a tag appended to its row labels
+(`FILE:TAG`), and any row can be the base (`--base LABEL`): rows trained for twenty epochs
+against the ten-epoch ones, say:
+
+    python3 scripts/analysis/ablation-seeds.py [ablation.json[:TAG] ...] [--base LABEL] [--markdown OUT.md]"""
 import itertools, json, math, statistics as st, sys
 
 BASE = "GRLoc"
@@ -50,25 +55,35 @@ def fmt_p(p):
     return f"{p:.{decimals}f}"
 
 
-def rows_by_label(path):
-    rows = {}
+def rows_by_label(spec, rows=None):
+    """`FILE` or `FILE:TAG` -> {label [+ " " + TAG]: {seed: (cm, deg, train s)}}, added to `rows`."""
+    path, _, tag = spec.partition(":")
+    rows = {} if rows is None else rows
     for r in json.load(open(path))["rows"]:
-        rows.setdefault(r["label"], {})[r["seed"]] = (r["median_t_cm"], r["median_r_deg"])
+        label = f"{r['label']} {tag}" if tag else r["label"]
+        seeds = rows.setdefault(label, {})
+        if r["seed"] in seeds:
+            sys.exit(f"{path}: row {label!r} seed {r['seed']} is in two tables: give them tags (FILE:TAG)")
+        seeds[r["seed"]] = (r["median_t_cm"], r["median_r_deg"], r.get("train_seconds", math.nan))
     return rows
 
 
-def table(rows):
-    base = rows[BASE]
-    out = ["| row | seeds | mean cm (sd) | mean deg (sd) | - GRLoc cm / deg | beats GRLoc cm / deg (shared seeds) | perm p cm / deg | min p | spread p cm / deg |",
-           "|---|---|---|---|---|---|---|---|---|"]
-    order = sorted(rows, key=lambda k: (k != BASE, st.mean(v[0] for v in rows[k].values())))
+def table(rows, base_label=BASE):
+    if base_label not in rows:
+        sys.exit(f"no row {base_label!r} to compare against; rows: {', '.join(sorted(rows))}")
+    base = rows[base_label]
+    out = [f"| row | seeds | mean cm (sd) | mean deg (sd) | train s | - {base_label} cm / deg | beats {base_label} cm / deg (shared seeds) | perm p cm / deg | min p | spread p cm / deg |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
+    order = sorted(rows, key=lambda k: (k != base_label, st.mean(v[0] for v in rows[k].values())))
     for label in order:
         seeds = rows[label]
         t = [v[0] for v in seeds.values()]
         r = [v[1] for v in seeds.values()]
+        secs = st.mean(v[2] for v in seeds.values())
         sd = lambda xs: f"{st.stdev(xs):.2f}" if len(xs) > 1 else "-"
-        line = f"| {label} | {','.join(map(str, sorted(seeds)))} | {st.mean(t):.2f} ({sd(t)}) | {st.mean(r):.2f} ({sd(r)}) |"
-        if label == BASE:
+        line = (f"| {label} | {','.join(map(str, sorted(seeds)))} | {st.mean(t):.2f} ({sd(t)}) | {st.mean(r):.2f} ({sd(r)}) |"
+                f" {'-' if math.isnan(secs) else f'{secs:.0f}'} |")
+        if label == base_label:
             out.append(line + " | | | | |")
             continue
         bt = [v[0] for v in base.values()]
@@ -86,13 +101,25 @@ def table(rows):
 
 
 def main(argv):
-    args = [a for a in argv if not a.startswith("--")]
-    path = args[0] if args else "runs/nowb-b/ablate/ablation.json"
-    text = table(rows_by_label(path))
+    options = {"--base": BASE, "--markdown": None}
+    specs = []
+    it = iter(argv)
+    for a in it:
+        if a in options:
+            options[a] = next(it, None)
+            if options[a] is None:
+                sys.exit(f"{a} needs a value")
+        elif a.startswith("--"):
+            sys.exit(f"unknown option {a}: --base LABEL, --markdown OUT.md")
+        else:
+            specs.append(a)
+    rows = {}
+    for spec in specs or ["runs/nowb-b/ablate/ablation.json"]:
+        rows_by_label(spec, rows)
+    text = table(rows, options["--base"])
     print(text)
-    if "--markdown" in argv:
-        out = argv[argv.index("--markdown") + 1]
-        open(out, "w").write(text + "\n")
+    if options["--markdown"]:
+        open(options["--markdown"], "w").write(text + "\n")
 
 
 if __name__ == "__main__":
