@@ -59,7 +59,11 @@ def rows_by_label(spec, rows=None):
     """`FILE` or `FILE:TAG` -> {label [+ " " + TAG]: {seed: (cm, deg, train s)}}, added to `rows`."""
     path, _, tag = spec.partition(":")
     rows = {} if rows is None else rows
-    for r in json.load(open(path))["rows"]:
+    table = json.load(open(path))
+    if "settings" in table:  # written by `trainer ablate` since session 47
+        s = table["settings"]
+        print(f"{path}{' (' + tag + ')' if tag else ''}: {s['epochs']} epochs, batch {s['batch_size']}, backbone {s['backbone']}, shards {s['shards']}", file=sys.stderr)
+    for r in table["rows"]:
         label = f"{r['label']} {tag}" if tag else r["label"]
         seeds = rows.setdefault(label, {})
         if r["seed"] in seeds:

@@ -324,11 +324,16 @@ fn ablate_one_row_at_a_time_fills_one_table() {
     assert_eq!(second["rows"][0]["train_seconds"], apr_curve[0]["seconds"], "a row's training seconds are its curve's");
     assert!(log.contains("APR seed 3: trained before"), "{log}");
     assert_eq!(std::fs::read(out.join("apr/seed-3/checkpoint/checkpoint.json")).unwrap(), apr_meta, "APR was not trained again");
-    assert!(std::fs::read_to_string(out.join("ablation.md")).unwrap().contains("GRLoc / APR (seed means)"));
+    let md = std::fs::read_to_string(out.join("ablation.md")).unwrap();
+    assert!(md.contains("GRLoc / APR (seed means)"), "{md}");
+    assert!(md.contains("for 1 epoch at batch 4, each variant's default learning rate, backbone nano"), "{md}");
+    assert_eq!((&second["settings"]["epochs"], &second["settings"]["batch_size"]), (&serde_json::json!(1), &serde_json::json!(4)));
+    assert_eq!(second["settings"]["shards"], serde_json::json!(s(&shards)));
     // Other settings make another table: the 1-epoch APR is not a row of a 2-epoch one.
     let (log, third) = ablate_for("2", "GRLoc", &[]);
     let labels: Vec<&str> = third["rows"].as_array().unwrap().iter().map(|r| r["label"].as_str().unwrap()).collect();
     assert_eq!(labels, ["GRLoc"], "{log}");
+    assert_eq!(third["settings"]["epochs"], serde_json::json!(2), "the table says its own schedule");
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -211,7 +211,7 @@ pub fn run(args: &AblateArgs) -> Result<()> {
             results.push(train_and_score(args, &row, seed, todo)?);
         }
     }
-    write_outputs(&args.fit.out, &results)
+    write_outputs(&args.fit.out, &Settings::of(&args.fit), &results)
 }
 
 /// The row folder of `label` at `seed` (`None`: the single-seed layout, `OUT/ROW`).
@@ -434,20 +434,48 @@ fn table_markdown(rows: &[Row]) -> String {
     md
 }
 
-/// `ablation.json`: the per-seed rows, and with several seeds each label's mean and spread.
+/// The training settings every row of a table shares (each row sets its own network, DA
+/// switch and seed), so that a table read later says how it was trained: tables at other
+/// settings are other tables (`train::is_finished` keeps their rows apart).
+#[derive(Serialize)]
+struct Settings<'a> {
+    shards: &'a Path,
+    backbone: &'a str,
+    epochs: usize,
+    batch_size: usize,
+    /// `None`: each variant's default (`trainer fit --lr`).
+    lr: Option<f64>,
+}
+
+impl<'a> Settings<'a> {
+    fn of(fit: &'a FitArgs) -> Self {
+        Settings { shards: &fit.shards, backbone: &fit.backbone, epochs: fit.epochs, batch_size: fit.batch_size, lr: fit.lr }
+    }
+
+    /// One line under the Markdown table.
+    fn markdown(&self) -> String {
+        let lr = self.lr.map_or("each variant's default learning rate".to_string(), |lr| format!("learning rate {lr:e}"));
+        let epochs = if self.epochs == 1 { "1 epoch".to_string() } else { format!("{} epochs", self.epochs) };
+        format!("\nEvery row: `trainer fit` for {epochs} at batch {}, {lr}, backbone {} (ViT's twin for the ViT row), shards {}.\n", self.batch_size, self.backbone, self.shards.display())
+    }
+}
+
+/// `ablation.json`: the shared settings, the per-seed rows, and with several seeds each
+/// label's mean and spread.
 #[derive(Serialize)]
 struct Table<'a> {
+    settings: &'a Settings<'a>,
     rows: &'a [Row],
     #[serde(skip_serializing_if = "Vec::is_empty")]
     seed_means: Vec<Row>,
 }
 
-fn write_outputs(dir: &std::path::Path, rows: &[Row]) -> Result<()> {
-    let md = table_markdown(rows);
+fn write_outputs(dir: &std::path::Path, settings: &Settings, rows: &[Row]) -> Result<()> {
+    let md = table_markdown(rows) + &settings.markdown();
     print!("{md}");
     crate::write_file(&dir.join("ablation.md"), md.as_bytes())?;
     let multi = rows.iter().any(|r| r.seed.is_some());
-    let table = Table { rows, seed_means: if multi { seed_means(rows) } else { Vec::new() } };
+    let table = Table { settings, rows, seed_means: if multi { seed_means(rows) } else { Vec::new() } };
     crate::write_file(&dir.join("ablation.json"), serde_json::to_string_pretty(&table)?.as_bytes())?;
     let plotted = if multi { table.seed_means.clone() } else { rows.to_vec() };
     let bars: Vec<Bar> = plotted.iter().map(|r| r.bar(rows)).collect();
