@@ -434,9 +434,10 @@ fn table_markdown(rows: &[Row]) -> String {
     md
 }
 
-/// The training settings every row of a table shares (each row sets its own network, DA
-/// switch and seed), so that a table read later says how it was trained: tables at other
-/// settings are other tables (`train::is_finished` keeps their rows apart).
+/// The schedule every row of a table shares (each row sets its own network, DA switch and
+/// seed), so that a table read later says how it was trained; the rest of the `trainer fit`
+/// settings that make a run are in each row's `checkpoint/checkpoint.json` (`run_key`).
+/// Tables at other settings are other tables (`train::is_finished` keeps their rows apart).
 #[derive(Serialize)]
 struct Settings<'a> {
     shards: &'a Path,
