@@ -55,10 +55,9 @@ def fmt_p(p):
     return f"{p:.{decimals}f}"
 
 
-def rows_by_label(spec, rows=None):
-    """`FILE` or `FILE:TAG` -> {label [+ " " + TAG]: {seed: (cm, deg, train s)}}, added to `rows`."""
+def add_table(spec, rows):
+    """Adds `FILE` or `FILE:TAG` to `rows`: {label [+ " " + TAG]: {seed: (cm, deg, train s)}}."""
     path, _, tag = spec.partition(":")
-    rows = {} if rows is None else rows
     table = json.load(open(path))
     if "settings" in table:  # written by `trainer ablate` since session 47
         s = table["settings"]
@@ -69,7 +68,6 @@ def rows_by_label(spec, rows=None):
         if r["seed"] in seeds:
             sys.exit(f"{path}: row {label!r} seed {r['seed']} is in two tables: give them tags (FILE:TAG)")
         seeds[r["seed"]] = (r["median_t_cm"], r["median_r_deg"], r.get("train_seconds", math.nan))
-    return rows
 
 
 def table(rows, base_label=BASE):
@@ -119,7 +117,7 @@ def main(argv):
             specs.append(a)
     rows = {}
     for spec in specs or ["runs/nowb-b/ablate/ablation.json"]:
-        rows_by_label(spec, rows)
+        add_table(spec, rows)
     text = table(rows, options["--base"])
     print(text)
     if options["--markdown"]:
