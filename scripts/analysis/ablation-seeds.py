@@ -58,7 +58,11 @@ def fmt_p(p):
 def add_table(spec, rows):
     """Adds `FILE` or `FILE:TAG` to `rows`: {label [+ " " + TAG]: {seed: (cm, deg, train s)}}."""
     path, _, tag = spec.partition(":")
-    table = json.load(open(path))
+    try:
+        with open(path) as f:
+            table = json.load(f)
+    except (OSError, json.JSONDecodeError) as e:
+        sys.exit(f"{path}: cannot read an ablation table ({e})")
     if "settings" in table:  # written by `trainer ablate` since session 47
         s = table["settings"]
         print(f"{path}{' (' + tag + ')' if tag else ''}: {s['epochs']} epochs, batch {s['batch_size']}, backbone {s['backbone']}, shards {s['shards']}", file=sys.stderr)
