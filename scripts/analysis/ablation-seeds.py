@@ -13,6 +13,14 @@ The smallest p a permutation test can give is 2 / C(m + n, m) for m seeds agains
 otherwise: 0.10 for 3 seeds against 3, 0.029 for 3 against 4 and for 4 against 4, 0.008 for 5
 against 5: with three seeds a row against three, no difference can reach 5 %.
 
+The ratio column is the row's mean over the base's, with a 95 % percentile bootstrap interval
+(each row's seeds resampled with replacement, apart, 10000 times, seeded so that it repeats):
+it says how far the data let a ratio lie from what was measured, such as the paper's <= 0.5x.
+With five to eight seeds a row it is rough: percentile intervals from so few values tend to be
+too narrow (GRLoc / APR in translation at thirty epochs, five seeds against seven: 0.80-0.99
+here, 0.76-1.02 by the delta method with Welch's t), so read it for distances such as 0.5
+against 0.9, not for a borderline. A row of fewer than MIN_BOOTSTRAP_SEEDS seeds gets the ratio alone.
+
 The spread column asks whether a row's seeds spread as GRLoc's do (Brown-Forsythe: the same
 permutation test on each seed's absolute deviation from its row's median). The train s column
 is the mean of the seeds' training seconds, for comparisons at equal time.
@@ -22,9 +30,13 @@ Several tables can be read as one, each with a tag appended to its row labels
 against the ten-epoch ones, say:
 
     python3 scripts/analysis/ablation-seeds.py [ablation.json[:TAG] ...] [--base LABEL] [--markdown OUT.md]"""
-import itertools, json, math, statistics as st, sys
+import itertools, json, math, random, statistics as st, sys
 
 BASE = "GRLoc"
+BOOTSTRAP_RESAMPLES = 10000
+BOOTSTRAP_SEED = 0
+# Two seeds resample to three distinct means: no interval worth printing.
+MIN_BOOTSTRAP_SEEDS = 3
 
 
 def perm_p(a, b):
@@ -46,6 +58,24 @@ def spread_p(a, b):
     absolute deviations from each row's own median (robust to a row's outlying seed)."""
     dev = lambda xs: [abs(x - st.median(xs)) for x in xs]
     return perm_p(dev(a), dev(b))
+
+
+def ratio_ci(a, b, level=0.95):
+    """mean(a) / mean(b) with its percentile bootstrap interval (a and b resampled apart)."""
+    rng = random.Random(BOOTSTRAP_SEED)
+    ratios = sorted(st.mean(rng.choices(a, k=len(a))) / st.mean(rng.choices(b, k=len(b)))
+                    for _ in range(BOOTSTRAP_RESAMPLES))
+    tail = (1 - level) / 2
+    lo = ratios[int(tail * BOOTSTRAP_RESAMPLES)]
+    hi = ratios[min(int((1 - tail) * BOOTSTRAP_RESAMPLES), BOOTSTRAP_RESAMPLES - 1)]
+    return st.mean(a) / st.mean(b), lo, hi
+
+
+def fmt_ratio(a, b):
+    if min(len(a), len(b)) < MIN_BOOTSTRAP_SEEDS:
+        return f"{st.mean(a) / st.mean(b):.2f}"
+    r, lo, hi = ratio_ci(a, b)
+    return f"{r:.2f} ({lo:.2f}-{hi:.2f})"
 
 
 def fmt_p(p):
@@ -78,8 +108,8 @@ def table(rows, base_label=BASE):
     if base_label not in rows:
         sys.exit(f"no row {base_label!r} to compare against; rows: {', '.join(sorted(rows))}")
     base = rows[base_label]
-    out = [f"| row | seeds | mean cm (sd) | mean deg (sd) | train s | - {base_label} cm / deg | beats {base_label} cm / deg (shared seeds) | perm p cm / deg | min p | spread p cm / deg |",
-           "|---|---|---|---|---|---|---|---|---|---|"]
+    out = [f"| row | seeds | mean cm (sd) | mean deg (sd) | train s | - {base_label} cm / deg | / {base_label} cm / deg (95 % bootstrap) | beats {base_label} cm / deg (shared seeds) | perm p cm / deg | min p | spread p cm / deg |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
     order = sorted(rows, key=lambda k: (k != base_label, st.mean(v[0] for v in rows[k].values())))
     for label in order:
         seeds = rows[label]
@@ -90,7 +120,7 @@ def table(rows, base_label=BASE):
         line = (f"| {label} | {','.join(map(str, sorted(seeds)))} | {st.mean(t):.2f} ({sd(t)}) | {st.mean(r):.2f} ({sd(r)}) |"
                 f" {'-' if math.isnan(secs) else f'{secs:.0f}'} |")
         if label == base_label:
-            out.append(line + " | | | | |")
+            out.append(line + " | | | | | |")
             continue
         bt = [v[0] for v in base.values()]
         br = [v[1] for v in base.values()]
@@ -99,6 +129,7 @@ def table(rows, base_label=BASE):
         wins_r = sum(seeds[s][1] < base[s][1] for s in shared)
         min_p = (2 if len(t) == len(bt) else 1) / math.comb(len(t) + len(bt), len(t))
         line += (f" {st.mean(t) - st.mean(bt):+.2f} / {st.mean(r) - st.mean(br):+.2f} |"
+                 f" {fmt_ratio(t, bt)} / {fmt_ratio(r, br)} |"
                  f" {wins_t} / {wins_r} of {len(shared)} |"
                  f" {fmt_p(perm_p(t, bt))} / {fmt_p(perm_p(r, br))} | {fmt_p(min(min_p, 1))} |"
                  f" {fmt_p(spread_p(t, bt))} / {fmt_p(spread_p(r, br))} |")

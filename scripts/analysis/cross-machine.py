@@ -3,7 +3,7 @@
 machine's and the earlier machine's (sessions 39-47, runs/nowb-b, whose tables are not here: their
 per-seed medians are copied below from BENCHMARKS.md). The two machines train different networks
 from the same fit, so they are compared by their means (README, the ablation table).
-Usage: python3 scripts/analysis/cross-machine.py (from anywhere; BENCHMARKS.md sessions 49-52)."""
+Usage: python3 scripts/analysis/cross-machine.py (from anywhere; BENCHMARKS.md sessions 49-53)."""
 import importlib.util, json, os, statistics as st
 here = os.path.dirname(os.path.abspath(__file__))
 root = os.path.dirname(os.path.dirname(here))
@@ -34,11 +34,12 @@ both = lambda name: new.get(name + " (new)", []) + old.get(name + " (old)", [])
 for base in ("GRLoc 20ep", "GRLoc 30ep"):
     g = new.get(base + " (new)")
     if not g: continue
-    print(f"\n| {base} (new, {len(g)}) against | seeds | GRLoc / row cm / deg | perm p cm / deg |"); print("|---|---|---|---|")
+    print(f"\n| {base} (new, {len(g)}) against | seeds | GRLoc / row cm / deg (95 % bootstrap) | perm p cm / deg |"); print("|---|---|---|---|")
     cands = dict(allrows)
     for n in ("APR 20ep", "APR 30ep"):
         if new.get(n + " (new)") and old.get(n + " (old)"): cands[n + " (both)"] = both(n)
     for k, v in cands.items():
         if k.startswith(base + " (new"): continue
         p = [a.fmt_p(a.perm_p([x[i] for x in g], [x[i] for x in v])) for i in (0, 1)]
-        print(f"| {k} | {len(v)} | {m(g,0)/m(v,0):.2f} / {m(g,1)/m(v,1):.2f} | {p[0]} / {p[1]} |")
+        q = [a.fmt_ratio([x[i] for x in g], [x[i] for x in v]) for i in (0, 1)]
+        print(f"| {k} | {len(v)} | {q[0]} / {q[1]} | {p[0]} / {p[1]} |")
