@@ -17,8 +17,8 @@ The ratio column is the row's mean over the base's, with a 95 % percentile boots
 (each row's seeds resampled with replacement, apart, 10000 times, seeded so that it repeats):
 it says how far the data let a ratio lie from what was measured, such as the paper's <= 0.5x.
 With five to eight seeds a row it is rough: percentile intervals from so few values tend to be
-too narrow (GRLoc / APR in translation at thirty epochs, five seeds against seven: 0.80-0.99
-here, 0.76-1.02 by the delta method with Welch's t), so read it for distances such as 0.5
+too narrow (GRLoc / APR in translation at thirty epochs, six seeds against seven: 0.82-0.98
+here, 0.79-1.00 by the delta method with Welch's t), so read it for distances such as 0.5
 against 0.9, not for a borderline. A row of fewer than MIN_BOOTSTRAP_SEEDS seeds gets the ratio alone.
 
 The spread column asks whether a row's seeds spread as GRLoc's do (Brown-Forsythe: the same
