@@ -19,7 +19,8 @@ it says how far the data let a ratio lie from what was measured, such as the pap
 With five to eight seeds a row it is rough: percentile intervals from so few values tend to be
 too narrow (GRLoc / APR in translation at thirty epochs, six seeds against seven: 0.82-0.98
 here, 0.79-1.00 by the delta method with Welch's t), so read it for distances such as 0.5
-against 0.9, not for a borderline. A row of fewer than MIN_BOOTSTRAP_SEEDS seeds gets the ratio alone.
+against 0.9, not for a borderline. A row of fewer than MIN_BOOTSTRAP_SEEDS seeds gets the
+ratio alone.
 
 The spread column asks whether a row's seeds spread as GRLoc's do (Brown-Forsythe: the same
 permutation test on each seed's absolute deviation from its row's median). The train s column
