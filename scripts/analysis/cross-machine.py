@@ -40,6 +40,7 @@ for base in ("GRLoc 20ep", "GRLoc 30ep"):
         if new.get(n + " (new)") and old.get(n + " (old)"): cands[n + " (both)"] = both(n)
     for k, v in cands.items():
         if k.startswith(base + " (new"): continue
-        p = [a.fmt_p(a.perm_p([x[i] for x in g], [x[i] for x in v])) for i in (0, 1)]
-        q = [a.fmt_ratio([x[i] for x in g], [x[i] for x in v]) for i in (0, 1)]
+        cols = [([x[i] for x in g], [x[i] for x in v]) for i in (0, 1)]  # (cm, deg)
+        p = [a.fmt_p(a.perm_p(gi, vi)) for gi, vi in cols]
+        q = [a.fmt_ratio(gi, vi) for gi, vi in cols]
         print(f"| {k} | {len(v)} | {q[0]} / {q[1]} | {p[0]} / {p[1]} |")
