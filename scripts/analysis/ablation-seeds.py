@@ -30,7 +30,10 @@ Several tables can be read as one, each with a tag appended to its row labels
 (`FILE:TAG`), and any row can be the base (`--base LABEL`): rows trained for twenty epochs
 against the ten-epoch ones, say:
 
-    python3 scripts/analysis/ablation-seeds.py [ablation.json[:TAG] ...] [--base LABEL] [--markdown OUT.md]"""
+    python3 scripts/analysis/ablation-seeds.py [ablation.json[:TAG] ...] [--base LABEL] [--markdown OUT.md]
+
+The trainer's tests run it on a table `trainer ablate` wrote (trainer/src/ablate/mod.rs,
+the_analysis_scripts_read_the_table_and_agree_with_the_crate): change a column there too."""
 import itertools, json, math, random, statistics as st, sys
 
 BASE = "GRLoc"

@@ -3,8 +3,9 @@
 machine's and the earlier machine's (sessions 39-47, runs/nowb-b, whose tables are not here: their
 per-seed medians are copied below from BENCHMARKS.md). The two machines train different networks
 from the same fit, so they are compared by their means (README, the ablation table).
-Usage: python3 scripts/analysis/cross-machine.py (from anywhere; BENCHMARKS.md sessions 49-53)."""
-import importlib.util, json, os, statistics as st
+Usage: python3 scripts/analysis/cross-machine.py [RUNS] (from anywhere; RUNS: the folder holding
+ablate-20ep and ablate-30ep, default runs/nowb; BENCHMARKS.md sessions 49-53)."""
+import importlib.util, json, os, statistics as st, sys
 here = os.path.dirname(os.path.abspath(__file__))
 root = os.path.dirname(os.path.dirname(here))
 # perm_p and fmt_p: the same exact permutation test as the ablation tables.
@@ -18,9 +19,10 @@ old = {  # sessions 39-47's machine, per seed (cm, deg), BENCHMARKS.md sessions 
  "APR 30ep (old)": [(44.70,7.33),(47.21,7.00)],
 }
 old = {k: v for k, v in old.items() if v}
+runs = sys.argv[1] if len(sys.argv) > 1 else os.path.join(root, "runs/nowb")
 new = {}
 for ep in (20, 30):
-    f = os.path.join(root, f"runs/nowb/ablate-{ep}ep/ablation.json")
+    f = os.path.join(runs, f"ablate-{ep}ep/ablation.json")
     if not os.path.exists(f): continue
     for r in json.load(open(f))["rows"]:
         new.setdefault(f"{r['label']} {ep}ep (new)", []).append((r["median_t_cm"], r["median_r_deg"], r["seed"], r["train_seconds"]))

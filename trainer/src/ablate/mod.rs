@@ -591,6 +591,138 @@ mod tests {
         std::fs::remove_dir_all(&tmp).unwrap();
     }
 
+    /// The Python interpreter for the analysis scripts: `GRLOC_PYTHON`, else `python3`
+    /// (as synth's shard interop test).
+    fn python() -> Option<String> {
+        let py = std::env::var("GRLOC_PYTHON").unwrap_or_else(|_| "python3".into());
+        let ok = std::process::Command::new(&py).arg("--version").output().is_ok_and(|o| o.status.success());
+        ok.then_some(py)
+    }
+
+    fn analysis_script(name: &str) -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/analysis").join(name)
+    }
+
+    /// Runs `script ARGS` under `py`; its stdout, or a panic with its stderr.
+    fn run_script(py: &str, script: &str, args: &[&std::ffi::OsStr]) -> String {
+        let out = std::process::Command::new(py).arg(analysis_script(script)).args(args).output().unwrap();
+        assert!(out.status.success(), "{script}: {}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8(out.stdout).unwrap()
+    }
+
+    /// The cells of the Markdown line that starts with `| LABEL |`.
+    fn md_cells<'a>(text: &'a str, label: &str) -> Vec<&'a str> {
+        let line = text.lines().find(|l| l.starts_with(&format!("| {label} |"))).unwrap_or_else(|| panic!("no line {label:?} in\n{text}"));
+        line.trim_matches('|').split('|').map(str::trim).collect()
+    }
+
+    /// `"0.90 (0.82-0.98)"` or `"0.90"`: the ratio and, where printed, its interval.
+    fn parse_ratio(cell: &str) -> (f64, Option<(f64, f64)>) {
+        let (r, ci) = cell.split_once(" (").map_or((cell, None), |(r, ci)| (r, Some(ci)));
+        let ci = ci.map(|c| {
+            let (lo, hi) = c.trim_end_matches(')').split_once('-').unwrap();
+            (lo.parse().unwrap(), hi.parse().unwrap())
+        });
+        (r.parse().unwrap(), ci)
+    }
+
+    fn mean(v: &[f64]) -> f64 {
+        v.iter().sum::<f64>() / v.len() as f64
+    }
+
+    /// The 95 % percentile bootstrap interval of mean(a) / mean(b), each resampled apart, with
+    /// this crate's generator and ten times the script's resamples, so that the two differ
+    /// by about the script's Monte Carlo error alone (sd 0.004 and 0.010 at the two ends for
+    /// the data below, over 20 of the script's seeds).
+    fn bootstrap_ratio_ci(a: &[f64], b: &[f64]) -> (f64, f64) {
+        use rand::{Rng, SeedableRng};
+        const RESAMPLES: usize = 100_000;
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(7);
+        let mut resampled_mean = |v: &[f64]| (0..v.len()).map(|_| v[rng.random_range(0..v.len())]).sum::<f64>() / v.len() as f64;
+        let mut ratios: Vec<f64> = (0..RESAMPLES).map(|_| resampled_mean(a) / resampled_mean(b)).collect();
+        ratios.sort_by(f64::total_cmp);
+        (ratios[RESAMPLES * 25 / 1000], ratios[(RESAMPLES * 975 / 1000).min(RESAMPLES - 1)])
+    }
+
+    /// Seeds written by the table's own writer (`write_outputs`), for the analysis scripts.
+    fn seeded_rows(label: &str, t: &[f64], r: &[f64]) -> Vec<Row> {
+        t.iter().zip(r).enumerate().map(|(s, (&t, &r))| Row { train_seconds: 100.0 * (s + 1) as f64, ..row(label, Some(s as u64), t, r) }).collect()
+    }
+
+    /// The reading that BENCHMARKS.md quotes (GRLoc / APR with its interval) comes from
+    /// `scripts/analysis`, which CI would otherwise never run: here both scripts read an
+    /// ablation.json that `write_outputs` wrote, and each number they print is checked
+    /// against this crate (the permutation p, the means) or an independent bootstrap.
+    #[test]
+    fn the_analysis_scripts_read_the_table_and_agree_with_the_crate() {
+        let Some(py) = python() else {
+            eprintln!("no python3: skipping the analysis-script check");
+            return;
+        };
+        // Seeds spread wide enough that a wrong quantile (a 90 % interval: 0.06 and 0.11 inside
+        // at the two ends) lies well outside the printing's 0.005 and the Monte Carlo error.
+        let (grloc_t, grloc_r) = ([30.1, 55.3, 28.7, 61.9, 42.2], [4.1, 9.0, 5.4, 8.9, 6.2]);
+        let (apr_t, apr_r) = ([58.2, 44.0, 82.5, 57.1, 70.3, 35.6], [9.5, 7.9, 5.8, 12.2, 7.1, 10.7]);
+        let mut rows = seeded_rows("GRLoc", &grloc_t, &grloc_r);
+        rows.extend(seeded_rows("APR", &apr_t, &apr_r));
+        rows.extend(seeded_rows("W/o ray", &[41.0, 44.0], &[6.5, 6.6]));
+        let tmp = std::env::temp_dir().join(format!("grloc-ablate-scripts-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&tmp);
+        let dir = tmp.join("ablate-30ep");
+        std::fs::create_dir_all(&dir).unwrap();
+        let settings = Settings { shards: Path::new("shards"), backbone: "nano", epochs: 30, batch_size: 8, lr: None };
+        write_outputs(&dir, &settings, &rows).unwrap();
+        let table = dir.join("ablation.json");
+
+        let md_path = tmp.join("seeds.md");
+        let text = run_script(&py, "ablation-seeds.py", &[table.as_os_str(), "--markdown".as_ref(), md_path.as_os_str()]);
+        assert_eq!(std::fs::read_to_string(&md_path).unwrap(), text, "--markdown writes what it prints");
+        let apr = md_cells(&text, "APR");
+        let sd = |v: &[f64]| (v.iter().map(|x| (x - mean(v)).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt();
+        assert_eq!(apr[1], "0,1,2,3,4,5");
+        assert_eq!(apr[2], format!("{:.2} ({:.2})", mean(&apr_t), sd(&apr_t)));
+        assert_eq!(apr[3], format!("{:.2} ({:.2})", mean(&apr_r), sd(&apr_r)));
+        assert_eq!(apr[4], "350", "mean training seconds of seeds 0-5 at 100 s per seed index");
+        assert_eq!(apr[5], format!("{:+.2} / {:+.2}", mean(&apr_t) - mean(&grloc_t), mean(&apr_r) - mean(&grloc_r)));
+        let (ratio_cells, wins) = (apr[6].split(" / ").collect::<Vec<_>>(), apr[7]);
+        for (cell, (row_v, base_v)) in ratio_cells.iter().zip([(&apr_t[..], &grloc_t[..]), (&apr_r, &grloc_r)]) {
+            let (ratio, ci) = parse_ratio(cell);
+            assert!((ratio - mean(row_v) / mean(base_v)).abs() <= 0.005 + 1e-12, "{cell}");
+            let (lo, hi) = ci.unwrap_or_else(|| panic!("{cell}: six seeds against five get an interval"));
+            let (want_lo, want_hi) = bootstrap_ratio_ci(row_v, base_v);
+            // 0.005 of rounding and about four sd of the script's Monte Carlo error.
+            const CI_TOLERANCE: f64 = 0.045;
+            assert!((lo - want_lo).abs() < CI_TOLERANCE && (hi - want_hi).abs() < CI_TOLERANCE, "{cell}: bootstrap here {want_lo:.3}-{want_hi:.3}");
+        }
+        // Shared seeds 0-4, counted by hand: APR is ahead in translation at seeds 1 (44.0 < 55.3)
+        // and 3 (57.1 < 61.9), in rotation at seed 1 (7.9 < 9.0); its seed 5 has no GRLoc twin.
+        assert_eq!(wins, "2 / 1 of 5");
+        let p = |a: &[f64], b: &[f64]| format_p(permutation::permutation_p(a, b).unwrap());
+        assert_eq!(apr[8], format!("{} / {}", p(&apr_t, &grloc_t), p(&apr_r, &grloc_r)), "the script's exact test is the crate's");
+        assert_eq!(apr[9], format_p(permutation::min_p(6, 5)));
+        let wo_ray = md_cells(&text, "W/o ray");
+        let (ratio, ci) = parse_ratio(wo_ray[6].split(" / ").next().unwrap());
+        assert!(ci.is_none() && (ratio - (41.0 + 44.0) / 2.0 / mean(&grloc_t)).abs() <= 0.005 + 1e-12, "two seeds: the ratio alone, {}", wo_ray[6]);
+        assert_eq!(md_cells(&text, "GRLoc")[1], "0,1,2,3,4", "the base row leads");
+
+        // cross-machine.py pools this folder's APR 30ep with the two seeds of the earlier
+        // machine that it carries (BENCHMARKS.md, session 47: 44.70 / 7.33 and 47.21 / 7.00).
+        let text = run_script(&py, "cross-machine.py", &[tmp.as_os_str()]);
+        let both = md_cells(&text, "APR 30ep (both)");
+        let (apr_both_t, apr_both_r) = ([&apr_t[..], &[44.70, 47.21]].concat(), [&apr_r[..], &[7.33, 7.00]].concat());
+        assert_eq!(both[1], "8");
+        let (rt, rr) = both[2].split_once(" / ").unwrap();
+        assert!((parse_ratio(rt).0 - mean(&grloc_t) / mean(&apr_both_t)).abs() <= 0.005 + 1e-12, "{}", both[2]);
+        assert!((parse_ratio(rr).0 - mean(&grloc_r) / mean(&apr_both_r)).abs() <= 0.005 + 1e-12, "{}", both[2]);
+        assert_eq!(both[3], format!("{} / {}", p(&grloc_t, &apr_both_t), p(&grloc_r, &apr_both_r)));
+
+        // A table that is not there is refused by name, with a non-zero exit.
+        let missing = tmp.join("no-such/ablation.json");
+        let out = std::process::Command::new(&py).arg(analysis_script("ablation-seeds.py")).arg(&missing).output().unwrap();
+        assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains(missing.to_str().unwrap()), "{out:?}");
+        std::fs::remove_dir_all(&tmp).unwrap();
+    }
+
     #[test]
     fn a_single_seed_table_keeps_its_layout_and_claims_no_ratio() {
         let rows = vec![row("APR", None, 160.0, 80.0), row("GRLoc", None, 100.0, 20.0)];
