@@ -11,8 +11,16 @@ The pairs are not independent: many share shards, a fit or a network (one GRLoc 
 several APR settings, seeds on one shard set), so the intervals and p-values are approximate
 and on the optimistic side.
 
-    python3 scripts/analysis/pairs.py [pairs.csv] [--markdown OUT.md]"""
-import csv, math, os, statistics as st, sys
+    python3 scripts/analysis/pairs.py [pairs.csv] [--markdown OUT.md]
+
+Checked by the trainer's test the_seed_pair_script_matches_a_hand_computation (trainer/src/ablate/mod.rs)."""
+import csv, importlib.util, math, os, statistics as st, sys
+
+# fmt_p: p at two significant digits, as the ablation tables (a small p must not print as 0.00).
+_spec = importlib.util.spec_from_file_location("ablation_seeds", os.path.join(os.path.dirname(os.path.abspath(__file__)), "ablation-seeds.py"))
+_ablation = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_ablation)
+fmt_p = _ablation.fmt_p
 
 # two-sided 95 % Student t quantiles by degrees of freedom; between entries the next lower
 # df is used (conservative), beyond 120 the normal 1.960
@@ -70,7 +78,7 @@ def main():
         t, rr = stats([r["rt"] for r in g]), stats([r["rr"] for r in g])
         summary.append(f"| {name} | {len(g)} | {t['med']:.2f} / {rr['med']:.2f} | {t['gm']:.2f} / "
                        f"{rr['gm']:.2f} | {t['lo']:.2f}-{t['hi']:.2f} | {rr['lo']:.2f}-{rr['hi']:.2f} | "
-                       f"{t['wins']} / {rr['wins']} | {t['aim']} / {rr['aim']} | {t['p']:.2f} / {rr['p']:.2f} |")
+                       f"{t['wins']} / {rr['wins']} | {t['aim']} / {rr['aim']} | {fmt_p(t['p'])} / {fmt_p(rr['p'])} |")
     print("\n".join(summary))
     if md:
         out = ["| session | setting | seed | epochs | GRLoc cm / deg | APR cm / deg | GRLoc / APR t / R |",

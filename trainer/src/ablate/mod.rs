@@ -723,6 +723,40 @@ mod tests {
         std::fs::remove_dir_all(&tmp).unwrap();
     }
 
+    /// `pairs.py` (the pooled GRLoc-APR seed pairs that README.md quotes) on six pairs
+    /// written here, whose every column is worked out by hand.
+    #[test]
+    fn the_seed_pair_script_matches_a_hand_computation() {
+        let Some(py) = python() else {
+            eprintln!("no python3: skipping the analysis-script check");
+            return;
+        };
+        let tmp = std::env::temp_dir().join(format!("grloc-ablate-pairs-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&tmp);
+        std::fs::create_dir_all(&tmp).unwrap();
+        // Translation: every GRLoc at half its APR. Rotation: ratios 0.8 four times and 1.25
+        // twice.
+        let mut csv = String::from("session,setting,seed,epochs,grloc_t_cm,grloc_r_deg,apr_t_cm,apr_r_deg,source\n");
+        for (seed, r_ratio) in [0.8, 1.25, 0.8, 1.25, 0.8, 0.8].into_iter().enumerate() {
+            let apr_t = 40.0 + 10.0 * seed as f64;
+            csv += &format!("54,test,{seed},10,{},{},{apr_t},10.0,written by the test\n", apr_t / 2.0, 10.0 * r_ratio);
+        }
+        let csv_path = tmp.join("pairs.csv");
+        std::fs::write(&csv_path, csv).unwrap();
+        let text = run_script(&py, "pairs.py", &[csv_path.as_os_str()]);
+        // Rotation: median of (0.8 x4, 1.25 x2) is 0.8; with a = ln 1.25 = 0.2231 the logs are
+        // -a x4, +a x2, mean -a/3 (geometric mean 0.928), sd sqrt((4 (2a/3)^2 + 2 (4a/3)^2) / 5)
+        // = 1.0328 a = 0.2305; t quantile 2.571 (5 df) x 0.2305 / sqrt 6 = 0.2419 either side
+        // of -a/3: 0.73-1.18. Sign tests: 6 of 6, 2 / 64 = 0.031; 4 of 6, 2 (1 + 6 + 15) / 64
+        // = 0.69. Translation's logs do not spread.
+        let want = "| 6 | 0.50 / 0.80 | 0.50 / 0.93 | 0.50-0.50 | 0.73-1.18 | 6 / 4 | 6 / 0 | 0.031 / 0.69 |";
+        for group in ["all", "epochs >= 6"] {
+            assert!(text.contains(&format!("| {group} {want}")), "{group}: {text}");
+        }
+        assert!(!text.contains("epochs == 2"), "an empty group gets no line: {text}");
+        std::fs::remove_dir_all(&tmp).unwrap();
+    }
+
     #[test]
     fn a_single_seed_table_keeps_its_layout_and_claims_no_ratio() {
         let rows = vec![row("APR", None, 160.0, 80.0), row("GRLoc", None, 100.0, 20.0)];
