@@ -13,7 +13,8 @@ and on the optimistic side.
 
     python3 scripts/analysis/pairs.py [pairs.csv] [--markdown OUT.md]
 
-Checked by the trainer's test the_seed_pair_script_matches_a_hand_computation (trainer/src/ablate/mod.rs)."""
+Checked by the trainer's test the_seed_pair_script_matches_a_hand_computation
+(trainer/src/ablate/mod.rs)."""
 import csv, importlib.util, math, os, statistics as st, sys
 
 # fmt_p: p at two significant digits, as the ablation tables (a small p must not print as 0.00).
