@@ -603,9 +603,17 @@ mod tests {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/analysis").join(name)
     }
 
+    /// `python3 SCRIPT`, writing no bytecode into the source tree (the scripts import each
+    /// other).
+    fn script_command(py: &str, script: &str) -> std::process::Command {
+        let mut cmd = std::process::Command::new(py);
+        cmd.env("PYTHONDONTWRITEBYTECODE", "1").arg(analysis_script(script));
+        cmd
+    }
+
     /// Runs `script ARGS` under `py`; its stdout, or a panic with its stderr.
     fn run_script(py: &str, script: &str, args: &[&std::ffi::OsStr]) -> String {
-        let out = std::process::Command::new(py).arg(analysis_script(script)).args(args).output().unwrap();
+        let out = script_command(py, script).args(args).output().unwrap();
         assert!(out.status.success(), "{script}: {}", String::from_utf8_lossy(&out.stderr));
         String::from_utf8(out.stdout).unwrap()
     }
@@ -718,7 +726,7 @@ mod tests {
 
         // A table that is not there is refused by name, with a non-zero exit.
         let missing = tmp.join("no-such/ablation.json");
-        let out = std::process::Command::new(&py).arg(analysis_script("ablation-seeds.py")).arg(&missing).output().unwrap();
+        let out = script_command(&py, "ablation-seeds.py").arg(&missing).output().unwrap();
         assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains(missing.to_str().unwrap()), "{out:?}");
         std::fs::remove_dir_all(&tmp).unwrap();
     }
