@@ -4,7 +4,7 @@ machine's and the earlier machine's (sessions 39-47, runs/nowb-b, whose tables a
 per-seed medians are copied below from BENCHMARKS.md). The two machines train different networks
 from the same fit, so they are compared by their means (README, the ablation table).
 Usage: python3 scripts/analysis/cross-machine.py [RUNS] (from anywhere; RUNS: the folder holding
-ablate-20ep and ablate-30ep, default runs/nowb; BENCHMARKS.md sessions 49-53)."""
+ablate-20ep and ablate-30ep, default runs/nowb; BENCHMARKS.md sessions 49-54)."""
 import importlib.util, json, os, statistics as st, sys
 here = os.path.dirname(os.path.abspath(__file__))
 root = os.path.dirname(os.path.dirname(here))

@@ -17,11 +17,11 @@ Checked by the trainer's test the_seed_pair_script_matches_a_hand_computation
 (trainer/src/ablate/mod.rs)."""
 import csv, importlib.util, math, os, statistics as st, sys
 
-# fmt_p: p at two significant digits, as the ablation tables (a small p must not print as 0.00).
-_spec = importlib.util.spec_from_file_location("ablation_seeds", os.path.join(os.path.dirname(os.path.abspath(__file__)), "ablation-seeds.py"))
-_ablation = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_ablation)
-fmt_p = _ablation.fmt_p
+# fmt_p: p at two significant digits, as the ablation tables (a small p must not print as 0.00);
+# loaded as cross-machine.py loads it (the file name has a hyphen).
+_spec = importlib.util.spec_from_file_location("a", os.path.join(os.path.dirname(os.path.abspath(__file__)), "ablation-seeds.py"))
+_a = importlib.util.module_from_spec(_spec); _spec.loader.exec_module(_a)
+fmt_p = _a.fmt_p
 
 # two-sided 95 % Student t quantiles by degrees of freedom; between entries the next lower
 # df is used (conservative), beyond 120 the normal 1.960

@@ -686,10 +686,9 @@ mod tests {
         let text = run_script(&py, "ablation-seeds.py", &[table.as_os_str(), "--markdown".as_ref(), md_path.as_os_str()]);
         assert_eq!(std::fs::read_to_string(&md_path).unwrap(), text, "--markdown writes what it prints");
         let apr = md_cells(&text, "APR");
-        let sd = |v: &[f64]| (v.iter().map(|x| (x - mean(v)).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt();
         assert_eq!(apr[1], "0,1,2,3,4,5");
-        assert_eq!(apr[2], format!("{:.2} ({:.2})", mean(&apr_t), sd(&apr_t)));
-        assert_eq!(apr[3], format!("{:.2} ({:.2})", mean(&apr_r), sd(&apr_r)));
+        assert_eq!(apr[2], format!("{:.2} ({:.2})", mean(&apr_t), sample_sd(&apr_t)));
+        assert_eq!(apr[3], format!("{:.2} ({:.2})", mean(&apr_r), sample_sd(&apr_r)));
         assert_eq!(apr[4], "350", "mean training seconds of seeds 0-5 at 100 s per seed index");
         assert_eq!(apr[5], format!("{:+.2} / {:+.2}", mean(&apr_t) - mean(&grloc_t), mean(&apr_r) - mean(&grloc_r)));
         let (ratio_cells, wins) = (apr[6].split(" / ").collect::<Vec<_>>(), apr[7]);
