@@ -28,10 +28,12 @@ impl PerturbConfig {
     /// RAP's Cambridge Landmarks setting (DESIGN.md): +-1.5 m, +-4 deg, d_max 1 m.
     pub const CAMBRIDGE: PerturbConfig = PerturbConfig { trans_m: 1.5, rot_deg: 4.0, d_max_m: 1.0 };
 
-    /// The default for a layout; the procedural scene is in the 7-Scenes layout and room size.
+    /// The default for a layout; the procedural scene is in the 7-Scenes layout and room size. A
+    /// COLMAP model's scale is whatever it was made with, so it gets the indoor ranges and its
+    /// user the `--trans`, `--rot` and `--d-max` overrides (Cambridge's for a building).
     pub fn for_layout(layout: Layout) -> PerturbConfig {
         match layout {
-            Layout::SevenScenes | Layout::Procedural => Self::SEVEN_SCENES,
+            Layout::SevenScenes | Layout::Procedural | Layout::Colmap => Self::SEVEN_SCENES,
             Layout::Cambridge => Self::CAMBRIDGE,
         }
     }

@@ -1,4 +1,4 @@
-//! The `synth` binary: `make-scene` then `info` (text and JSON), a `fit` whose cap no adapter
+//! The `synth` binary: `make-scene` then `info` (text and JSON; the 7-Scenes and COLMAP layouts), a `fit` whose cap no adapter
 //! can bind, a fit's resume and `--restart` (the same model on another thread count), the missing-dataset error, `coverage`, `compare --axes` and `retrieve`.
 
 mod common;
@@ -97,6 +97,34 @@ fn missing_dataset_fails_with_directions() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("chess") && err.contains("TrainSplit.txt") && err.contains("synth make-scene"), "{err}");
+}
+
+/// `make-scene --layout colmap` then `info --json`: the COLMAP loader reads the folder by its
+/// model, with the test list's split and the lifted points; a folder with no dataset names the
+/// COLMAP layout among the ways to bring one.
+#[test]
+fn make_scene_in_the_colmap_layout_then_info() {
+    let dir = TempDir::new("cli-colmap");
+    let out = dir.path().join("mine");
+    let out_s = out.to_str().unwrap();
+    let args = ["make-scene", "--out", out_s, "--width", "40", "--height", "30", "--frames", "3", "--layout", "colmap"];
+    let made = synth(&args);
+    assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
+    assert!(out.join("sparse/0/images.txt").is_file() && out.join("images/seq1/frame00001.png").is_file());
+    let info = synth(&["info", "--scene", out_s, "--json"]);
+    assert!(info.status.success(), "{}", String::from_utf8_lossy(&info.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&info.stdout).unwrap();
+    assert_eq!((v["layout"].as_str(), v["pose_source"].as_str()), (Some("colmap"), Some("colmap")));
+    assert_eq!((v["train"]["frames"].as_u64(), v["test"]["frames"].as_u64()), (Some(12), Some(3)));
+    assert_eq!(v["test"]["sequences"][0], "seq5");
+    assert_eq!(v["depth"], false);
+    assert!(v["points"].as_u64().unwrap() > 0);
+
+    let empty = dir.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let e = synth(&["info", "--scene", empty.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&e.stderr);
+    assert!(!e.status.success() && err.contains("COLMAP model") && err.contains("sparse/0"), "{err}");
 }
 
 /// `synth coverage` against an independent brute force over `synth info --json`'s cameras: the

@@ -165,7 +165,7 @@ pub fn text(info: &Info) -> String {
     line("camera bounds", bounds_text(&info.camera_bounds));
     line("scene bounds", bounds_text(&info.scene_bounds));
     if info.points > 0 {
-        line("points", format!("{} (reconstruction.nvm)", info.points));
+        line("points", format!("{} (the sparse model's)", info.points));
     }
     line("skipped", format!("{} frames", info.skipped.len()));
     for sk in &info.skipped {

@@ -8,13 +8,16 @@
 //!   true intrinsics and the scene's 3D description.
 //! - Cambridge Landmarks ([`cambridge`]): `dataset_{train,test}.txt`, `reconstruction.nvm`,
 //!   `seqN/frameNNNNN.png`.
+//! - COLMAP ([`colmap`]): `images/`, `sparse/0/{cameras,images,points3D}.{bin,txt}`: a user's own
+//!   scene, reconstructed by COLMAP.
 //!
 //! Every frame carries a [`splat::camera::Camera`]: camera-to-world pose (OpenCV axes) and the
 //! intrinsics of the image as it is used (the file's size for 7-Scenes and procedural, the
 //! resized size for Cambridge). Training frames are subsampled as RAP does (7-Scenes every 5th,
-//! Cambridge every 2nd, procedural every frame); test sets are whole.
+//! Cambridge every 2nd, procedural and COLMAP every frame); test sets are whole.
 
 pub mod cambridge;
+pub mod colmap;
 pub mod error;
 pub mod pose;
 pub mod procedural;
@@ -66,14 +69,19 @@ pub enum Layout {
     /// The 7-Scenes layout written by `synth make-scene`, with its `scene.json`.
     Procedural,
     Cambridge,
+    /// A COLMAP sparse model with its images (a user's own scene).
+    Colmap,
 }
 
 impl Layout {
     /// Detects the layout from the marker files: `dataset_train.txt` (Cambridge),
-    /// `TrainSplit.txt` with `scene.json` (procedural), `TrainSplit.txt` (7-Scenes).
+    /// `sparse/0/images.{bin,txt}` or `sparse/images.{bin,txt}` (COLMAP), `TrainSplit.txt` with
+    /// `scene.json` (procedural), `TrainSplit.txt` (7-Scenes).
     pub fn detect(dir: &Path) -> Option<Layout> {
         if dir.join(cambridge::TRAIN_FILE).is_file() {
             Some(Layout::Cambridge)
+        } else if colmap::find_model(dir).is_some() {
+            Some(Layout::Colmap)
         } else if dir.join(seven_scenes::TRAIN_SPLIT_FILE).is_file() {
             if dir.join(procedural::SCENE_JSON).is_file() {
                 Some(Layout::Procedural)
@@ -90,17 +98,20 @@ impl Layout {
             Layout::SevenScenes => "7-Scenes",
             Layout::Procedural => "procedural (7-Scenes layout + scene.json)",
             Layout::Cambridge => "Cambridge Landmarks",
+            Layout::Colmap => "COLMAP (images/ + sparse model)",
         }
     }
 
     /// Training-frame subsampling as RAP: 7-Scenes every 5th frame, Cambridge every 2nd. The
     /// procedural scene is rendered at the subsampled rate already (its frames are as far apart
-    /// as every 5th 7-Scenes frame), so it keeps every frame.
+    /// as every 5th 7-Scenes frame), so it keeps every frame; so does a COLMAP model, whose
+    /// images are the ones the user chose to reconstruct.
     pub fn default_train_stride(&self) -> usize {
         match self {
             Layout::SevenScenes => seven_scenes::DEFAULT_TRAIN_STRIDE,
             Layout::Procedural => procedural::DEFAULT_TRAIN_STRIDE,
             Layout::Cambridge => cambridge::DEFAULT_TRAIN_STRIDE,
+            Layout::Colmap => colmap::DEFAULT_TRAIN_STRIDE,
         }
     }
 }
@@ -130,6 +141,8 @@ pub enum PoseSource {
     Procedural,
     /// Cambridge Landmarks `dataset_*.txt` (VisualSFM reconstruction).
     CambridgeSfm,
+    /// A COLMAP model's `images.{bin,txt}`.
+    Colmap,
 }
 
 impl PoseSource {
@@ -141,6 +154,7 @@ impl PoseSource {
             }
             PoseSource::Procedural => "procedural ground truth (seq-XX/frame-XXXXXX.pose.txt)",
             PoseSource::CambridgeSfm => "Cambridge SfM (dataset_{train,test}.txt, centre + world-to-camera quaternion)",
+            PoseSource::Colmap => "COLMAP model (images.{bin,txt}, world-to-camera quaternion + translation)",
         }
     }
 }
@@ -444,9 +458,10 @@ pub struct Dataset {
     pub test: Vec<Frame>,
     pub train_stride: usize,
     pub test_stride: usize,
-    /// Sparse 3D points (Cambridge `reconstruction.nvm`); empty for other layouts.
+    /// Sparse 3D points (Cambridge `reconstruction.nvm`, COLMAP `points3D`); empty for other
+    /// layouts.
     pub points: Vec<ScenePoint>,
-    /// Extent of the scene itself: the procedural room, or the robust extent of the NVM points;
+    /// Extent of the scene itself: the procedural room, or the robust extent of the SfM points;
     /// `None` for 7-Scenes (use [`Dataset::camera_bounds`] or the depth maps).
     pub scene_bounds: Option<Bounds>,
     /// The procedural scene's `scene.json` (intrinsics, sequences, 3D description).
@@ -472,6 +487,7 @@ impl Dataset {
         match layout {
             Layout::SevenScenes | Layout::Procedural => seven_scenes::load(root, layout, options),
             Layout::Cambridge => cambridge::load(root, options),
+            Layout::Colmap => colmap::load(root, options),
         }
     }
 
@@ -570,9 +586,11 @@ fn not_found(scene: &str, dir: &Path, looked_in: &[PathBuf]) -> DatasetError {
     let d = dir.display();
     let state = if dir.is_dir() {
         format!(
-            "{d} exists but holds neither {} (7-Scenes layout) nor {} (Cambridge Landmarks layout)",
+            "{d} exists but holds neither {} (7-Scenes layout) nor {} (Cambridge Landmarks layout) nor \
+             {}/images.bin or .txt (a COLMAP model)",
             seven_scenes::TRAIN_SPLIT_FILE,
-            cambridge::TRAIN_FILE
+            cambridge::TRAIN_FILE,
+            colmap::MODEL_DIRS[0]
         )
     } else {
         format!("{d} does not exist")
@@ -603,8 +621,11 @@ fn not_found(scene: &str, dir: &Path, looked_in: &[PathBuf]) -> DatasetError {
         _ => format!("{seven}\n  {cambridge}"),
     };
     let message = format!(
-        "no dataset for --scene {scene}: {state}.\n  {help}\n  Or use the built-in procedural scene: \
-         `synth make-scene --out data/procedural`, then `--scene procedural`."
+        "no dataset for --scene {scene}: {state}.\n  {help}\n  A scene of your own: a COLMAP model, with \
+         {d}/{}/ holding the images and {d}/{}/ the model (cameras, images, points3D; .bin or .txt).\n  \
+         Or use the built-in procedural scene: `synth make-scene --out data/procedural`, then `--scene procedural`.",
+        colmap::IMAGES_DIR,
+        colmap::MODEL_DIRS[0]
     );
     DatasetError::NotFound { scene: scene.to_string(), looked_in: looked_in.to_vec(), message }
 }

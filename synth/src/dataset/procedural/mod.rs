@@ -1,5 +1,5 @@
 //! The built-in procedural scene: a textured room rendered by a CPU ray tracer and written in
-//! the 7-Scenes layout (or the Cambridge layout), so that the real loaders read it.
+//! the 7-Scenes layout (or the Cambridge or COLMAP layout), so that the real loaders read it.
 //!
 //! `make_scene` generates the room ([`scene`]), one smooth hand-held trajectory per sequence
 //! ([`trajectory`]), renders colour and exact depth for every frame ([`raytrace`]), applies the
@@ -30,7 +30,7 @@ use super::{seven_scenes, DatasetError, Intrinsics, ScenePoint, Split};
 use scene::Scene;
 use sensor::{SensorConfig, SequenceExposure};
 use trajectory::TrajectoryConfig;
-use writer::{CambridgeFrame, SevenScenesFrame};
+use writer::{CambridgeFrame, ColmapFrame, SevenScenesFrame};
 
 /// The scene description file in a procedural scene's folder.
 pub const SCENE_JSON: &str = "scene.json";
@@ -56,7 +56,8 @@ pub const DEFAULT_FRAMES: u32 = 100;
 /// Default colour rays per pixel per axis: 1, the pixel-centre ray; the sensor's lens blur
 /// anti-aliases it ([`sensor::SensorConfig::blur_sigma`]). 2 (4 rays) renders ~3x slower.
 pub const DEFAULT_SAMPLES: u32 = 1;
-/// Grid spacing in pixels of the depth samples lifted into NVM points (Cambridge layout).
+/// Grid spacing in pixels of the depth samples lifted into SfM points (Cambridge and COLMAP
+/// layouts).
 pub const NVM_POINT_GRID: u32 = 16;
 /// Smallest image side the generator accepts.
 pub const MIN_SIDE: u32 = 8;
@@ -82,7 +83,11 @@ pub enum OutputLayout {
     SevenScenes,
     /// `seqN/frameNNNNN.png`, `dataset_{train,test}.txt`, `reconstruction.nvm` (no depth files).
     Cambridge,
+    /// `images/seqN/frameNNNNN.png`, a text model in `sparse/0`, `test_images.txt` (no depth
+    /// files).
+    Colmap,
 }
+
 
 /// Everything `make_scene` needs.
 #[derive(Clone, Debug, PartialEq)]
@@ -156,7 +161,7 @@ impl MakeSceneConfig {
 /// A sequence of the generated scene.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SequenceInfo {
-    /// Folder name (`seq-01` or, in the Cambridge layout, `seq1`).
+    /// Folder name (`seq-01` or, in the Cambridge and COLMAP layouts, `seq1`).
     pub name: String,
     pub split: Split,
     pub frames: u32,
@@ -303,26 +308,26 @@ fn plan_frames(config: &MakeSceneConfig, scene: &Scene) -> (Vec<FrameJob>, Vec<S
             let s = if frames > 1 { i as f64 / (frames - 1) as f64 } else { 0.0 };
             let (name, index) = match config.layout {
                 OutputLayout::SevenScenes => (SevenScenesFrame::name(seq, i as u32), i as u32),
-                OutputLayout::Cambridge => (CambridgeFrame::name(seq, i as u32 + 1), i as u32 + 1),
+                OutputLayout::Cambridge | OutputLayout::Colmap => (CambridgeFrame::name(seq, i as u32 + 1), i as u32 + 1),
             };
             let frame = GeneratedFrame { name, split, sequence: seq, index, camera: intrinsics.camera(c2w), gain: exposure.gain(s) };
             jobs.push(FrameJob { frame, white_balance: exposure.white_balance });
         }
         let name = match config.layout {
             OutputLayout::SevenScenes => seven_scenes::sequence_dir_name(seq),
-            OutputLayout::Cambridge => format!("seq{seq}"),
+            OutputLayout::Cambridge | OutputLayout::Colmap => format!("seq{seq}"),
         };
         sequences.push(SequenceInfo { name, split, frames });
     }
     (jobs, sequences)
 }
 
-/// What the frames gave: bytes written so far, and what the Cambridge writer needs.
+/// What the frames gave: bytes written so far, and what the Cambridge or COLMAP writer needs.
 struct RenderedFrames {
     bytes: u64,
-    /// Each frame's colour PNG (Cambridge layout; `None` for 7-Scenes, written already).
+    /// Each frame's colour PNG (Cambridge and COLMAP layouts; `None` for 7-Scenes, written already).
     pngs: Vec<Option<Vec<u8>>>,
-    /// NVM points lifted from the training frames (Cambridge layout).
+    /// SfM points lifted from the training frames (Cambridge and COLMAP layouts).
     points: Vec<ScenePoint>,
 }
 
@@ -349,7 +354,7 @@ fn render_frames(out: &Path, config: &MakeSceneConfig, scene: &Scene, jobs: &[Fr
 }
 
 /// One frame: traced, developed by the sensor model, encoded; written at once in the 7-Scenes
-/// layout, kept for the writer in the Cambridge one.
+/// layout, kept for the writer in the Cambridge and COLMAP ones.
 fn render_frame(out: &Path, config: &MakeSceneConfig, tracer: &raytrace::Tracer, job: &FrameJob) -> Result<FrameOutput> {
     let frame = &job.frame;
     let view = tracer.render(&frame.camera, config.samples);
@@ -369,7 +374,7 @@ fn render_frame(out: &Path, config: &MakeSceneConfig, tracer: &raytrace::Tracer,
             };
             FrameOutput { bytes: f.write(out)?, png: None, points: Vec::new() }
         }
-        OutputLayout::Cambridge => {
+        OutputLayout::Cambridge | OutputLayout::Colmap => {
             let points = if frame.split == Split::Train { lift_points(&view, &rgb, &frame.camera) } else { Vec::new() };
             FrameOutput { bytes: 0, png: Some(color_png), points }
         }
@@ -377,7 +382,8 @@ fn render_frame(out: &Path, config: &MakeSceneConfig, tracer: &raytrace::Tracer,
 }
 
 /// The layout's own files: the split lists (7-Scenes), or the images, pose lists and NVM
-/// reconstruction (Cambridge). Returns the bytes written.
+/// reconstruction (Cambridge), or the images, sparse model and test list (COLMAP). Returns the
+/// bytes written.
 fn write_layout_files(out: &Path, config: &MakeSceneConfig, frames: &[GeneratedFrame], rendered: &RenderedFrames) -> Result<u64> {
     match config.layout {
         OutputLayout::SevenScenes => {
@@ -400,6 +406,19 @@ fn write_layout_files(out: &Path, config: &MakeSceneConfig, frames: &[GeneratedF
                 .collect();
             writer::write_cambridge(out, &cam_frames, &rendered.points)
         }
+        OutputLayout::Colmap => {
+            let colmap_frames: Vec<ColmapFrame> = frames
+                .iter()
+                .zip(&rendered.pngs)
+                .map(|(f, png)| ColmapFrame {
+                    name: f.name.clone(),
+                    split: f.split,
+                    camera: f.camera,
+                    png: png.as_deref().unwrap_or_default(),
+                })
+                .collect();
+            writer::write_colmap(out, &colmap_frames, &rendered.points)
+        }
     }
 }
 
@@ -414,6 +433,7 @@ fn written_files(layout: OutputLayout, frames: &[GeneratedFrame]) -> HashSet<Str
             })
             .collect(),
         OutputLayout::Cambridge => frames.iter().map(|f| f.name.clone()).collect(),
+        OutputLayout::Colmap => frames.iter().map(|f| format!("{}/{}", super::colmap::IMAGES_DIR, f.name)).collect(),
     }
 }
 
@@ -431,35 +451,59 @@ fn prepare_out(out: &Path) -> Result<()> {
 }
 
 /// Removes what an earlier run into `out` left and this one did not write: frame files in
-/// `seq*` folders (then the folders if empty), and the other layout's index files.
+/// `seq*` folders and in `images/seq*` (then the folders if empty), and the other layouts'
+/// index files.
 fn remove_stale(out: &Path, layout: OutputLayout, written: &HashSet<String>) -> Result<()> {
-    let other_layout: &[&str] = match layout {
-        OutputLayout::SevenScenes => {
-            &[super::cambridge::TRAIN_FILE, super::cambridge::TEST_FILE, super::cambridge::NVM_FILE]
-        }
-        OutputLayout::Cambridge => &[seven_scenes::TRAIN_SPLIT_FILE, seven_scenes::TEST_SPLIT_FILE],
+    let cambridge = [super::cambridge::TRAIN_FILE, super::cambridge::TEST_FILE, super::cambridge::NVM_FILE];
+    let seven = [seven_scenes::TRAIN_SPLIT_FILE, seven_scenes::TEST_SPLIT_FILE];
+    let model = super::colmap::MODEL_DIRS[0];
+    let colmap: Vec<String> = ["cameras.txt", "images.txt", "points3D.txt"]
+        .iter()
+        .map(|f| format!("{model}/{f}"))
+        .chain([super::colmap::TEST_LIST_FILE.to_string()])
+        .collect();
+    let stale: Vec<String> = match layout {
+        OutputLayout::SevenScenes => cambridge.iter().map(|f| f.to_string()).chain(colmap).collect(),
+        OutputLayout::Cambridge => seven.iter().map(|f| f.to_string()).chain(colmap).collect(),
+        OutputLayout::Colmap => cambridge.iter().chain(&seven).map(|f| f.to_string()).collect(),
     };
-    for name in other_layout {
+    for name in stale {
         let p = out.join(name);
         if p.is_file() {
             std::fs::remove_file(&p).with_context(|| format!("removing stale {}", p.display()))?;
         }
     }
-    for entry in std::fs::read_dir(out).with_context(|| format!("reading {}", out.display()))? {
-        let dir = entry?.path();
-        let Some(seq) = dir.file_name().and_then(|n| n.to_str()).map(str::to_string) else { continue };
-        if !dir.is_dir() || !seq.starts_with("seq") {
+    remove_stale_frames(out, "", written)?;
+    let images = out.join(super::colmap::IMAGES_DIR);
+    if images.is_dir() {
+        remove_stale_frames(&images, &format!("{}/", super::colmap::IMAGES_DIR), written)?;
+    }
+    for dir in [images, out.join(model), out.join(super::colmap::MODEL_DIRS[1])] {
+        if dir.is_dir() && std::fs::read_dir(&dir)?.next().is_none() {
+            std::fs::remove_dir(&dir).with_context(|| format!("removing empty {}", dir.display()))?;
+        }
+    }
+    Ok(())
+}
+
+/// Removes the `frame*` files of `dir`'s `seq*` folders that `written` (names relative to the
+/// scene folder, `prefix` being `dir`'s) does not hold, then the folders left empty.
+fn remove_stale_frames(dir: &Path, prefix: &str, written: &HashSet<String>) -> Result<()> {
+    for entry in std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))? {
+        let seq_dir = entry?.path();
+        let Some(seq) = seq_dir.file_name().and_then(|n| n.to_str()).map(str::to_string) else { continue };
+        if !seq_dir.is_dir() || !seq.starts_with("seq") {
             continue;
         }
-        for file in std::fs::read_dir(&dir).with_context(|| format!("reading {}", dir.display()))? {
+        for file in std::fs::read_dir(&seq_dir).with_context(|| format!("reading {}", seq_dir.display()))? {
             let path = file?.path();
             let Some(name) = path.file_name().and_then(|n| n.to_str()) else { continue };
-            if path.is_file() && name.starts_with("frame") && !written.contains(&format!("{seq}/{name}")) {
+            if path.is_file() && name.starts_with("frame") && !written.contains(&format!("{prefix}{seq}/{name}")) {
                 std::fs::remove_file(&path).with_context(|| format!("removing stale {}", path.display()))?;
             }
         }
-        if std::fs::read_dir(&dir)?.next().is_none() {
-            std::fs::remove_dir(&dir).with_context(|| format!("removing empty {}", dir.display()))?;
+        if std::fs::read_dir(&seq_dir)?.next().is_none() {
+            std::fs::remove_dir(&seq_dir).with_context(|| format!("removing empty {}", seq_dir.display()))?;
         }
     }
     Ok(())
@@ -469,14 +513,14 @@ fn remove_stale(out: &Path, layout: OutputLayout, written: &HashSet<String>) -> 
 struct FrameOutput {
     /// Bytes already written (7-Scenes layout).
     bytes: u64,
-    /// The colour PNG, kept for the Cambridge writer.
+    /// The colour PNG, kept for the Cambridge and COLMAP writers.
     png: Option<Vec<u8>>,
-    /// NVM points lifted from the frame (Cambridge layout, training frames).
+    /// SfM points lifted from the frame (Cambridge and COLMAP layouts, training frames).
     points: Vec<ScenePoint>,
 }
 
 /// World points from a grid of depth samples, coloured by the developed image (the Cambridge
-/// layout's stand-in for an SfM point cloud).
+/// and COLMAP layouts' stand-in for an SfM point cloud).
 fn lift_points(view: &raytrace::View, rgb: &image::RgbImage, camera: &Camera) -> Vec<ScenePoint> {
     let mut out = Vec::new();
     let step = NVM_POINT_GRID as usize;

@@ -1,5 +1,5 @@
 //! Writers of the on-disk layouts the loaders read: 7-Scenes frames and split files, the 7-Scenes
-//! SfM pseudo-GT files, and the Cambridge Landmarks layout. `synth make-scene` uses them for the
+//! SfM pseudo-GT files, the Cambridge Landmarks layout and a COLMAP text model. `synth make-scene` uses them for the
 //! procedural scene; the tests use them to build fixtures with closed-form poses. Every file is
 //! written atomically (temporary name, then rename).
 
@@ -9,7 +9,7 @@ use anyhow::{Context, Result};
 use glam::{DMat3, DMat4};
 use image::{ImageBuffer, Luma, RgbImage};
 
-use crate::dataset::{cambridge, pose, seven_scenes, ScenePoint, Split};
+use crate::dataset::{cambridge, colmap, pose, seven_scenes, Intrinsics, ScenePoint, Split};
 
 /// A uint16 depth image (millimetres).
 pub type DepthImage = ImageBuffer<Luma<u16>, Vec<u16>>;
@@ -183,6 +183,95 @@ pub fn write_cambridge(root: &Path, frames: &[CambridgeFrame], points: &[ScenePo
     }
     write_bytes(&root.join(cambridge::NVM_FILE), nvm.as_bytes())?;
     Ok(bytes + nvm.len() as u64)
+}
+
+/// One frame of a COLMAP-layout scene.
+pub struct ColmapFrame<'a> {
+    /// Path under `images/` (`seqN/frameNNNNN.png`).
+    pub name: String,
+    pub split: Split,
+    /// Pose and pinhole intrinsics of the image as written.
+    pub camera: splat::camera::Camera,
+    /// PNG bytes of the image.
+    pub png: &'a [u8],
+}
+
+/// Writes a COLMAP layout: the images under `images/`, a text model in `sparse/0` (one PINHOLE
+/// camera per distinct intrinsics; each image's world-to-camera quaternion and translation with
+/// an empty 2D-point line; `points` with empty tracks) and `test_images.txt` naming the test
+/// frames. Returns bytes written.
+pub fn write_colmap(root: &Path, frames: &[ColmapFrame], points: &[ScenePoint]) -> Result<u64> {
+    let mut bytes = 0u64;
+    let mut intrinsics: Vec<Intrinsics> = Vec::new();
+    let mut images = format!(
+        "# Image list with two lines of data per image:\n#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME\n\
+         #   POINTS2D[] as (X, Y, POINT3D_ID)\n# Number of images: {}, mean observations per image: 0\n",
+        frames.len()
+    );
+    let mut test_list = String::new();
+    for (i, f) in frames.iter().enumerate() {
+        let path = root.join(colmap::IMAGES_DIR).join(&f.name);
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        write_bytes(&path, f.png)?;
+        bytes += f.png.len() as u64;
+        let k = Intrinsics::of(&f.camera);
+        let camera_id = match intrinsics.iter().position(|x| *x == k) {
+            Some(j) => j + 1,
+            None => {
+                intrinsics.push(k);
+                intrinsics.len()
+            }
+        };
+        let r_w2c = DMat3::from_mat4(f.camera.c2w).transpose();
+        let t = -(r_w2c * f.camera.c2w.w_axis.truncate());
+        let q = pose::mat3_to_quat_wxyz(r_w2c);
+        images.push_str(&format!(
+            "{} {:e} {:e} {:e} {:e} {:e} {:e} {:e} {camera_id} {}\n\n",
+            i + 1,
+            q[0],
+            q[1],
+            q[2],
+            q[3],
+            t.x,
+            t.y,
+            t.z,
+            f.name
+        ));
+        if f.split == Split::Test {
+            test_list.push_str(&format!("{}\n", f.name));
+        }
+    }
+    let mut cameras = format!(
+        "# Camera list with one line of data per camera:\n#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n\
+         # Number of cameras: {}\n",
+        intrinsics.len()
+    );
+    for (j, k) in intrinsics.iter().enumerate() {
+        cameras.push_str(&format!("{} PINHOLE {} {} {:e} {:e} {:e} {:e}\n", j + 1, k.width, k.height, k.fx, k.fy, k.cx, k.cy));
+    }
+    let mut points3d = format!(
+        "# 3D point list with one line of data per point:\n#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as \
+         (IMAGE_ID, POINT2D_IDX)\n# Number of points: {}, mean track length: 0\n",
+        points.len()
+    );
+    for (i, p) in points.iter().enumerate() {
+        let [r, g, b] = p.color;
+        points3d.push_str(&format!("{} {:e} {:e} {:e} {r} {g} {b} 0\n", i + 1, p.position.x, p.position.y, p.position.z));
+    }
+    let model = root.join(colmap::MODEL_DIRS[0]);
+    std::fs::create_dir_all(&model).with_context(|| format!("creating {}", model.display()))?;
+    for (path, text) in [
+        (model.join("cameras.txt"), &cameras),
+        (model.join("images.txt"), &images),
+        (model.join("points3D.txt"), &points3d),
+        (root.join(colmap::TEST_LIST_FILE), &test_list),
+    ] {
+        write_bytes(&path, text.as_bytes())?;
+        bytes += text.len() as u64;
+    }
+    Ok(bytes)
 }
 
 #[cfg(test)]
