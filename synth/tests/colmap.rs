@@ -250,6 +250,17 @@ fn the_undistorters_sparse_folder_is_found() {
 }
 
 #[test]
+fn benchmark_split_files_come_before_a_model_beside_them() {
+    let dir = TempDir::new("colmap-beside-7scenes");
+    common::seven_scenes_fixture(dir.path(), 2, (32, 24), (32, 24));
+    write_images(dir.path());
+    text_model(&dir.path().join("sparse/0"));
+    assert_eq!(Layout::detect(dir.path()), Some(Layout::SevenScenes));
+    std::fs::remove_file(dir.path().join("TrainSplit.txt")).unwrap();
+    assert_eq!(Layout::detect(dir.path()), Some(Layout::Colmap));
+}
+
+#[test]
 fn procedural_scene_round_trips_through_the_colmap_loader() {
     let dir = TempDir::new("proc-colmap");
     let config = MakeSceneConfig {
@@ -319,7 +330,9 @@ fn bad_models_are_named() {
     assert!(e.contains("images.txt") && e.contains("camera 7 is not in"), "{e}");
     let e = broken("colmap-fields", |m| replace(&m.join("images.txt"), " seqB/img03.png", " seqB/img 03.png"));
     assert!(e.contains("images.txt: line 4") && e.contains("10 fields"), "{e}");
-    let e = broken("colmap-escape", |m| replace(&m.join("images.txt"), "seqB/img03.png", "../img03.png"));
+    let e = broken("colmap-escape", |m| replace(&m.join("images.txt"), "seqB/img03.png", "seqB/../../img03.png"));
+    assert!(e.contains("leaves the images folder"), "{e}");
+    let e = broken("colmap-root", |m| replace(&m.join("images.txt"), "seqB/img03.png", "/tmp/img03.png"));
     assert!(e.contains("leaves the images folder"), "{e}");
     let e = broken("colmap-point", |m| replace(&m.join("points3D.txt"), "255 0 7", "256 0 7"));
     assert!(e.contains("points3D.txt: line 2") && e.contains("256"), "{e}");

@@ -30,7 +30,7 @@
 //! model_aligner`, or a known distance).
 
 use std::collections::{HashMap, HashSet};
-use std::path::{Path, PathBuf};
+use std::path::{Component, Path, PathBuf};
 
 use glam::DVec3;
 
@@ -322,7 +322,8 @@ fn model_file(dir: &Path, stem: &str, format: ModelFormat) -> PathBuf {
 /// intrinsics scaled to the image file's size.
 fn frame(root: &Path, split: Split, image: &ColmapImage, model: &ColmapModel, files: &ModelFiles) -> Result<Frame, DatasetError> {
     let bad = |problem: String| DatasetError::file(&files.images, format!("image {} `{}`: {problem}", image.id, image.name));
-    if image.name.contains("..") || Path::new(&image.name).is_absolute() {
+    let escapes = |c: Component| matches!(c, Component::ParentDir | Component::RootDir | Component::Prefix(_));
+    if Path::new(&image.name).components().any(escapes) {
         return Err(bad("the name leaves the images folder".into()));
     }
     if image.t.iter().any(|v| !v.is_finite()) {

@@ -75,19 +75,20 @@ pub enum Layout {
 
 impl Layout {
     /// Detects the layout from the marker files: `dataset_train.txt` (Cambridge),
-    /// `sparse/0/images.{bin,txt}` or `sparse/images.{bin,txt}` (COLMAP), `TrainSplit.txt` with
-    /// `scene.json` (procedural), `TrainSplit.txt` (7-Scenes).
+    /// `TrainSplit.txt` with `scene.json` (procedural), `TrainSplit.txt` (7-Scenes), then
+    /// `sparse/0/images.{bin,txt}` or `sparse/images.{bin,txt}` (COLMAP). A benchmark's own
+    /// split files come first, so a COLMAP model kept beside them does not change its split.
     pub fn detect(dir: &Path) -> Option<Layout> {
         if dir.join(cambridge::TRAIN_FILE).is_file() {
             Some(Layout::Cambridge)
-        } else if colmap::find_model(dir).is_some() {
-            Some(Layout::Colmap)
         } else if dir.join(seven_scenes::TRAIN_SPLIT_FILE).is_file() {
             if dir.join(procedural::SCENE_JSON).is_file() {
                 Some(Layout::Procedural)
             } else {
                 Some(Layout::SevenScenes)
             }
+        } else if colmap::find_model(dir).is_some() {
+            Some(Layout::Colmap)
         } else {
             None
         }
