@@ -3,9 +3,13 @@
 //! atomically, prints the before/after table and writes the report (error CDF, a few
 //! query | initial render | refined render strips, `summary.json`).
 //!
+//! The poses name frames of a scene (`--scene`: their images, cameras and ground truth) or
+//! query photos without ground truth (`--queries`, the list `trainer localize` read).
+//!
 //! Every input is checked before anything is written: the poses file (named errors from
-//! [`synth::poses::read_poses`]), that every pose names a frame of the scene, and the PLY. A
-//! killed run resumes from its journal (`<out stem>.progress.jsonl`, [`crate::journal`]).
+//! [`synth::poses::read_poses`]), that every pose names a frame of the scene or a query of the
+//! list, and the PLY. A killed run resumes from its journal (`<out stem>.progress.jsonl`,
+//! [`crate::journal`]).
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -18,7 +22,7 @@ use rand::SeedableRng;
 use serde::Serialize;
 use splat::camera::Camera;
 use splat::gpu::GpuContext;
-use synth::dataset::{DatasetArgs, Split};
+use synth::dataset::{Dataset, DatasetArgs, Frame, Split};
 use synth::poses::{format_table, read_poses, summarize, write_poses, ErrorSummary, PoseEntry, PosesFile};
 
 use crate::journal::{journal_path, Done, Found, Journal, RunKey};
@@ -45,8 +49,14 @@ pub struct Args {
     /// The fitted model (INRIA PLY, e.g. `synth fit`'s scene.ply).
     #[arg(long)]
     pub splat: PathBuf,
+    /// The scene whose frames --init names (or --perturb-from-gt draws from).
     #[command(flatten)]
-    pub dataset: DatasetArgs,
+    pub dataset: Option<DatasetArgs>,
+    /// Instead of --scene: query photos without ground truth, the list `trainer localize` read
+    /// (hloc's `queries_with_intrinsics.txt`: `NAME MODEL WIDTH HEIGHT PARAMS[]` per line); --init
+    /// names its images.
+    #[arg(long, conflicts_with_all = ["scene", "perturb_from_gt"])]
+    pub queries: Option<PathBuf>,
     /// Refined poses [default: refined.json].
     #[arg(long, default_value = "refined.json")]
     pub out: PathBuf,
@@ -106,6 +116,48 @@ pub struct Args {
     pub adapter: Option<String>,
 }
 
+/// Where the posed images come from: a scene's frames, with their ground truth, or a query
+/// list, without.
+pub enum Frames {
+    Scene { scene: String, dataset: Box<Dataset> },
+    Queries { list: PathBuf, frames: Vec<Frame> },
+}
+
+impl Frames {
+    /// `--scene`'s dataset or `--queries`' list, whichever was given.
+    pub fn open(args: &Args) -> Result<Frames> {
+        match (&args.dataset, &args.queries) {
+            (Some(d), None) => Ok(Frames::Scene { scene: d.scene.clone(), dataset: Box::new(d.open()?) }),
+            (None, Some(list)) => Ok(Frames::Queries { list: list.clone(), frames: synth::dataset::queries::read_queries(list)? }),
+            _ => bail!("give --scene (the scene's frames, with their ground truth) or --queries LIST (photos without)"),
+        }
+    }
+
+    /// The image and camera that a pose names.
+    pub fn get(&self, name: &str) -> Option<&Frame> {
+        match self {
+            Frames::Scene { dataset, .. } => dataset.frame(name),
+            Frames::Queries { frames, .. } => frames.iter().find(|f| f.name == name),
+        }
+    }
+
+    /// The ground-truth pose of `name`: a scene frame's; a query has none.
+    pub fn ground_truth(&self, name: &str) -> Option<DMat4> {
+        match self {
+            Frames::Scene { dataset, .. } => dataset.frame(name).map(|f| f.camera.c2w),
+            Frames::Queries { .. } => None,
+        }
+    }
+
+    /// `scene NAME` or `query list FILE`, for messages.
+    pub fn describe(&self) -> String {
+        match self {
+            Frames::Scene { scene, .. } => format!("scene {scene}"),
+            Frames::Queries { list, .. } => format!("query list {}", list.display()),
+        }
+    }
+}
+
 /// What `summary.json` holds.
 #[derive(Serialize)]
 struct Summary {
@@ -145,12 +197,12 @@ fn strip(query: &image::RgbImage, a: &image::RgbImage, b: &image::RgbImage) -> i
 /// The refine stages, in order: inputs (all checked before anything is written), the
 /// journal of an earlier run, the refinement, then the outputs (poses first, then the report).
 pub fn run(args: &Args) -> Result<()> {
-    let dataset = args.dataset.open()?;
+    let frames = Frames::open(args)?;
     // Made now, so that a path that cannot be written fails before the refinement, not after.
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating the output folder {}", dir.display()))?;
     }
-    let poses = initial_poses(args, &dataset)?;
+    let poses = initial_poses(args, &frames)?;
     let gaussians = splat::ply::read_ply(&args.splat)?;
     if args.perturb_from_gt.is_some() {
         write_poses(&init_path(&args.out), &poses)?;
@@ -169,30 +221,32 @@ pub fn run(args: &Args) -> Result<()> {
         Found::Nothing => {}
     }
     let started = Instant::now();
-    let results = refine_all(&mut refiner, &dataset, &poses, done, &mut journal)?;
+    let results = refine_all(&mut refiner, &frames, &poses, done, &mut journal)?;
     let refined = refined_poses(&poses, &results);
     write_poses(&args.out, &refined)?;
     journal.finish()?;
     let seconds = started.elapsed().as_secs_f64();
-    write_report(args, &mut refiner, &dataset, &poses, &refined, &results, adapter, seconds)
+    write_report(args, &mut refiner, &frames, &poses, &refined, &results, adapter, seconds)
 }
 
 /// The initial poses, checked: read from `--init` or drawn around the ground truth, every name
-/// a frame of the scene, cut to `--limit`, with ground truth and errors where known.
-fn initial_poses(args: &Args, dataset: &synth::dataset::Dataset) -> Result<PosesFile> {
-    let mut poses = match (&args.init, &args.perturb_from_gt) {
-        (Some(path), _) => read_poses(path)?,
-        (None, Some(v)) => perturbed_ground_truth(args, dataset, v[0], v[1])?,
-        (None, None) => bail!("give --init poses.json or --perturb-from-gt CM DEG"),
+/// a frame of the scene (or a query of the list), cut to `--limit`, with ground truth and
+/// errors where known.
+fn initial_poses(args: &Args, frames: &Frames) -> Result<PosesFile> {
+    let mut poses = match (&args.init, &args.perturb_from_gt, frames) {
+        (Some(path), _, _) => read_poses(path)?,
+        (None, Some(v), Frames::Scene { dataset, scene }) => perturbed_ground_truth(args, dataset, scene, v[0], v[1])?,
+        (None, Some(_), Frames::Queries { .. }) => bail!("--perturb-from-gt needs ground truth: give --scene, not --queries"),
+        (None, None, _) => bail!("give --init poses.json or --perturb-from-gt CM DEG"),
     };
-    let unknown: Vec<&str> = poses.poses.iter().filter(|p| dataset.frame(&p.name).is_none()).map(|p| p.name.as_str()).collect();
+    let unknown: Vec<&str> = poses.poses.iter().filter(|p| frames.get(&p.name).is_none()).map(|p| p.name.as_str()).collect();
     if !unknown.is_empty() {
         let shown: Vec<&str> = unknown.iter().take(5).copied().collect();
         bail!(
-            "{}: {} pose(s) name frames that scene {} does not have: {}{}",
+            "{}: {} pose(s) name frames that {} does not have: {}{}",
             args.init.as_ref().map_or("--perturb-from-gt".into(), |p| p.display().to_string()),
             unknown.len(),
-            args.dataset.scene,
+            frames.describe(),
             shown.join(", "),
             if unknown.len() > shown.len() { ", ..." } else { "" }
         );
@@ -202,7 +256,7 @@ fn initial_poses(args: &Args, dataset: &synth::dataset::Dataset) -> Result<Poses
     }
     for p in &mut poses.poses {
         if p.gt_c2w.is_none() {
-            p.gt_c2w = dataset.frame(&p.name).map(|f| f.camera.c2w);
+            p.gt_c2w = frames.ground_truth(&p.name);
         }
     }
     poses.fill_errors();
@@ -211,14 +265,14 @@ fn initial_poses(args: &Args, dataset: &synth::dataset::Dataset) -> Result<Poses
 
 /// `--perturb-from-gt CM DEG`: every frame of `--split` at its ground truth moved by exactly
 /// `cm` and turned by exactly `deg`, in directions drawn from `--seed`.
-fn perturbed_ground_truth(args: &Args, dataset: &synth::dataset::Dataset, cm: f64, deg: f64) -> Result<PosesFile> {
+fn perturbed_ground_truth(args: &Args, dataset: &Dataset, scene: &str, cm: f64, deg: f64) -> Result<PosesFile> {
     if !(cm.is_finite() && deg.is_finite() && cm >= 0.0 && deg >= 0.0) {
         bail!("--perturb-from-gt {cm} {deg}: both must be non-negative numbers");
     }
     let mut rng = rand_pcg::Pcg64::seed_from_u64(args.seed);
     let frames = dataset.frames(args.split);
     if frames.is_empty() {
-        bail!("the {} split of {} has no frames", args.split.as_str(), args.dataset.scene);
+        bail!("the {} split of {scene} has no frames", args.split.as_str());
     }
     let poses = frames
         .iter()
@@ -255,7 +309,7 @@ fn run_key(args: &Args, poses: &PosesFile, cfg: &RefineConfig) -> Result<RunKey>
     Ok(RunKey {
         init: poses.poses.iter().map(|p| (p.name.clone(), p.c2w.to_cols_array())).collect(),
         splat_sha256: synth::shard::sha256_file(&args.splat)?,
-        dataset: format!("{:?}", args.dataset),
+        dataset: format!("{:?} {:?}", args.dataset, args.queries),
         config: format!("{cfg:?}"),
         program_sha256: synth::shard::sha256_file(&program)?,
     })
@@ -263,14 +317,14 @@ fn run_key(args: &Args, poses: &PosesFile, cfg: &RefineConfig) -> Result<RunKey>
 
 /// Refines every pose the journal does not hold yet, recording each in it as it finishes; all
 /// results in the order of `poses`.
-fn refine_all(refiner: &mut Refiner, dataset: &synth::dataset::Dataset, poses: &PosesFile, mut done: Vec<Done>, journal: &mut Journal) -> Result<Vec<Done>> {
+fn refine_all(refiner: &mut Refiner, frames: &Frames, poses: &PosesFile, mut done: Vec<Done>, journal: &mut Journal) -> Result<Vec<Done>> {
     let n = poses.poses.len();
     let tty = std::io::stderr().is_terminal();
     let bar = if tty { ProgressBar::new(n as u64) } else { ProgressBar::hidden() };
     bar.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} {per_sec} eta {eta} {msg}").expect("template"));
     bar.set_position(done.len() as u64);
     for (i, entry) in poses.poses.iter().enumerate().skip(done.len()) {
-        let frame = dataset.frame(&entry.name).expect("checked by initial_poses");
+        let frame = frames.get(&entry.name).expect("checked by initial_poses");
         let query = frame.load_rgb()?;
         let init = Camera { c2w: clean_pose(&entry.c2w), ..frame.camera };
         let out = refiner.refine(&query, &init).with_context(|| format!("refining {}", entry.name))?;
@@ -315,7 +369,7 @@ fn refined_poses(poses: &PosesFile, results: &[Done]) -> PosesFile {
 fn write_report(
     args: &Args,
     refiner: &mut Refiner,
-    dataset: &synth::dataset::Dataset,
+    frames: &Frames,
     poses: &PosesFile,
     refined: &PosesFile,
     results: &[Done],
@@ -332,7 +386,7 @@ fn write_report(
     if !before.is_empty() {
         synth::plots::error_cdf_png(&dir.join("error_cdf.png"), "pose error CDF", &[("initial", before), (label.as_str(), after)])?;
     }
-    write_examples(&dir, args.examples, refiner, dataset, poses, refined)?;
+    write_examples(&dir, args.examples, refiner, frames, poses, refined)?;
     let text = serde_json::to_string_pretty(&summary)?;
     splat::output::write_atomic(&dir.join("summary.json"), |tmp| Ok(std::fs::write(tmp, text.as_bytes())?))?;
     println!("report in {}", dir.display());
@@ -385,12 +439,12 @@ fn write_examples(
     dir: &std::path::Path,
     count: usize,
     refiner: &mut Refiner,
-    dataset: &synth::dataset::Dataset,
+    frames: &Frames,
     poses: &PosesFile,
     refined: &PosesFile,
 ) -> Result<()> {
     for (entry, start) in refined.poses.iter().zip(&poses.poses).take(count) {
-        let frame = dataset.frame(&entry.name).expect("checked by initial_poses");
+        let frame = frames.get(&entry.name).expect("checked by initial_poses");
         let query = frame.load_rgb()?;
         let init_c2w: DMat4 = clean_pose(&start.c2w);
         let a = refiner.render(&Camera { c2w: init_c2w, ..frame.camera })?.rgb8();

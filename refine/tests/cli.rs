@@ -209,6 +209,19 @@ fn bad_inputs_are_named_exit_non_zero_and_write_nothing() {
     // Neither --init nor --perturb-from-gt.
     let o = refine(&f.dir, &["--splat", "room.ply", "--scene", "room", "--data-root", "."]);
     assert!(!o.status.success());
+    // Neither --scene nor --queries; both; a query list that does not name the poses' frames;
+    // --perturb-from-gt with queries, which have no ground truth.
+    let o = refine(&f.dir, &["--init", "good.json", "--splat", "room.ply", "--out", "out-none.json"]);
+    assert!(!o.status.success() && text(&o).contains("--scene <SCENE>"), "{}", text(&o));
+    std::fs::write(f.dir.join("queries.txt"), format!("room/{name0} PINHOLE 4 3 1 1 2 1.5\n")).unwrap();
+    let o = refine(&f.dir, &["--init", "good.json", "--splat", "room.ply", "--scene", "room", "--queries", "queries.txt"]);
+    assert!(!o.status.success() && text(&o).contains("cannot be used with"), "{}", text(&o));
+    let o = refine(&f.dir, &["--init", "good.json", "--splat", "room.ply", "--queries", "queries.txt", "--out", "out-q.json"]);
+    let log = text(&o);
+    assert!(!o.status.success() && log.contains("query list queries.txt") && log.contains(name0.as_str()), "{log}");
+    assert!(!f.dir.join("out-q.json").exists());
+    let o = refine(&f.dir, &["--perturb-from-gt", "5", "2", "--splat", "room.ply", "--queries", "queries.txt"]);
+    assert!(!o.status.success() && text(&o).contains("cannot be used with"), "{}", text(&o));
     assert!(std::fs::read_dir(&f.dir).unwrap().all(|e| !e.unwrap().file_name().to_string_lossy().contains("_report")));
     let _ = std::fs::remove_dir_all(&f.dir);
 }

@@ -191,11 +191,59 @@ fn pipeline_end_to_end_on_a_tiny_procedural_scene() {
     let _ = std::fs::remove_dir_all(&run);
     pipeline(&run);
     check_outputs(&run);
+    queries_localize_and_refine_as_the_scenes_own_frames(&run);
     a_rerun_reuses_every_stage(&run);
     a_changed_setting_reruns_its_stage_and_the_later_ones(&run);
     a_rebuilt_binary_reruns_its_stage_and_the_later_ones(&run);
     init_from_reruns_the_training_only_from_the_other_runs_backbones(&run);
     refinement_lowers_the_error_from_a_start_in_its_basin(&run);
+}
+
+/// The test frames `trainer eval` scored, given instead as query photos without ground truth
+/// (a list with their cameras): `trainer localize` finds the same poses and `refine --queries`
+/// refines them to the same poses, and neither writes ground truth or errors.
+fn queries_localize_and_refine_as_the_scenes_own_frames(run: &Path) {
+    let net = read_poses(&run.join("grloc/poses.json")).unwrap();
+    let refined = read_poses(&run.join("grloc/refined.json")).unwrap();
+    let ds = synth::dataset::Dataset::load(&run.join("scene"), &synth::dataset::LoadOptions::default()).unwrap();
+    // Names relative to the list's folder: the scene folder, so they are the frames' own.
+    let list = run.join("scene/queries.txt");
+    let mut text = String::from("# NAME MODEL WIDTH HEIGHT PARAMS[]\n");
+    for p in &net.poses {
+        let c = ds.frame(&p.name).unwrap().camera;
+        text.push_str(&format!("{} PINHOLE {} {} {} {} {} {}\n", p.name, c.width, c.height, c.fx, c.fy, c.cx, c.cy));
+    }
+    std::fs::write(&list, text).unwrap();
+    let out = run.join("queries");
+    std::fs::create_dir_all(&out).unwrap();
+    let bin = bin_dir();
+    let localize = Command::new(bin.join("trainer"))
+        .args(["localize", "--checkpoint"]).arg(run.join("grloc"))
+        .arg("--queries").arg(&list)
+        .arg("--out").arg(out.join("poses.json"))
+        .output().unwrap();
+    assert!(localize.status.success(), "{}", String::from_utf8_lossy(&localize.stderr));
+    let found = read_poses(&out.join("poses.json")).unwrap();
+    assert_eq!(found.poses.len(), net.poses.len());
+    for (x, y) in found.poses.iter().zip(&net.poses) {
+        assert_eq!(x.name, y.name);
+        assert!(x.c2w.abs_diff_eq(y.c2w, 1e-12), "{}: localize {:?} against eval {:?}", x.name, x.c2w, y.c2w);
+        assert!(x.gt_c2w.is_none() && x.t_err_cm.is_none(), "{}: a query has no ground truth", x.name);
+    }
+    let refine = Command::new(bin.join("refine"))
+        .arg("--init").arg(out.join("poses.json"))
+        .arg("--splat").arg(run.join("fit/scene.ply"))
+        .arg("--queries").arg(&list)
+        .arg("--out").arg(out.join("refined.json"))
+        .output().unwrap();
+    let log = String::from_utf8_lossy(&refine.stdout);
+    assert!(refine.status.success(), "{}", String::from_utf8_lossy(&refine.stderr));
+    assert!(log.contains("no ground truth"), "{log}");
+    let again = read_poses(&out.join("refined.json")).unwrap();
+    for (x, y) in again.poses.iter().zip(&refined.poses) {
+        assert!(x.c2w.abs_diff_eq(y.c2w, 1e-12) && x.gt_c2w.is_none(), "{}: refine --queries {:?} against --scene {:?}", x.name, x.c2w, y.c2w);
+    }
+    std::fs::remove_file(&list).unwrap();
 }
 
 /// The stages before `first_rerun` were reused by the run that logged `log`, it and the ones

@@ -114,7 +114,12 @@ pub fn resolve_checkpoint(path: &Path) -> Result<PathBuf> {
 
 /// The frames of a split as items at the network's input size (intrinsics rescaled).
 pub fn frames_items(dataset: &Dataset, split: Split, net: &NetConfig, norm: &SceneNorm) -> Result<Vec<Item>> {
-    let frames = dataset.frames(split);
+    items_of_frames(dataset.frames(split), net, norm)
+}
+
+/// Frames as items at the network's input size (intrinsics rescaled; the targets come from
+/// each frame's pose, which prediction does not read).
+pub fn items_of_frames(frames: &[synth::dataset::Frame], net: &NetConfig, norm: &SceneNorm) -> Result<Vec<Item>> {
     let mut items = Vec::with_capacity(frames.len());
     for frame in frames {
         let rgb = frame.load_rgb().with_context(|| format!("frame {}", frame.name))?;
@@ -203,7 +208,7 @@ pub fn run_shards(args: &EvalShardsArgs) -> Result<()> {
 pub(crate) struct LoadedNetwork {
     pub(crate) net: GrlocNet,
     pub(crate) meta: train::CheckpointMeta,
-    backend: BackendKind,
+    pub(crate) backend: BackendKind,
     pub(crate) device: Device,
 }
 

@@ -10,6 +10,7 @@ pub mod bench;
 pub mod data;
 pub mod ema;
 pub mod eval;
+pub mod localize;
 pub mod loss;
 pub mod model;
 pub mod probe;

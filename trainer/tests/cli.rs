@@ -357,13 +357,19 @@ fn bad_inputs_are_named_and_write_nothing() {
     assert!(!r.status.success());
     assert!(String::from_utf8_lossy(&r.stderr).contains("no trainer checkpoint"), "{}", String::from_utf8_lossy(&r.stderr));
     assert!(!dir.join("p.json").exists());
+    // A query list is read before the network: its bad line is named, nothing is written.
+    std::fs::write(dir.join("queries.txt"), "a.png FISHEYE_X 64 48 1 2 3\n").unwrap();
+    let r = trainer(&["localize", "--checkpoint", &s(&dir), "--queries", &s(&dir.join("queries.txt")), "--out", &s(&dir.join("p.json"))]);
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(!r.status.success() && err.contains("queries.txt: line 1") && err.contains("FISHEYE_X"), "{err}");
+    assert!(!dir.join("p.json").exists());
     std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
 fn every_subcommand_parses_its_help() {
     // clap checks argument ids only when a command is built: a clash panics here, not in use.
-    for sub in ["fit", "eval", "eval-shards", "bench", "ablate", "probe-domain"] {
+    for sub in ["fit", "eval", "eval-shards", "localize", "bench", "ablate", "probe-domain"] {
         let r = trainer(&[sub, "--help"]);
         assert!(r.status.success(), "trainer {sub} --help: {}", String::from_utf8_lossy(&r.stderr));
     }

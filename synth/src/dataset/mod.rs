@@ -21,6 +21,7 @@ pub mod colmap;
 pub mod error;
 pub mod pose;
 pub mod procedural;
+pub mod queries;
 pub mod seven_scenes;
 
 use std::path::{Path, PathBuf};

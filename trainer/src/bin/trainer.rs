@@ -19,6 +19,9 @@ enum Command {
     /// Poses for the samples of a shard folder (`synth render --around test`: renders at the
     /// test poses), scored as `eval` scores a split.
     EvalShards(trainer::eval::EvalShardsArgs),
+    /// Poses for query photos without ground truth (a list with their cameras): poses.json
+    /// for `refine --queries`.
+    Localize(trainer::localize::LocalizeArgs),
     /// The paper's ablation table on one scene: every variant trained and evaluated alike.
     Ablate(trainer::ablate::AblateArgs),
     /// Training-step time and batch-1 inference latency of a backbone on a backend.
@@ -34,6 +37,7 @@ fn main() -> ExitCode {
         Command::Fit(a) => trainer::train::run(a),
         Command::Eval(a) => trainer::eval::run(a),
         Command::EvalShards(a) => trainer::eval::run_shards(a),
+        Command::Localize(a) => trainer::localize::run(a),
         Command::Bench(a) => trainer::bench::run(a),
         Command::Ablate(a) => trainer::ablate::run(a),
         Command::ProbeDomain(a) => trainer::probe::run(a),
