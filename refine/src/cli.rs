@@ -309,7 +309,11 @@ fn run_key(args: &Args, poses: &PosesFile, cfg: &RefineConfig) -> Result<RunKey>
     Ok(RunKey {
         init: poses.poses.iter().map(|p| (p.name.clone(), p.c2w.to_cols_array())).collect(),
         splat_sha256: synth::shard::sha256_file(&args.splat)?,
-        dataset: format!("{:?} {:?}", args.dataset, args.queries),
+        // A query list's content too: its cameras are the intrinsics every result used.
+        dataset: match &args.queries {
+            Some(list) => format!("queries {} sha256 {}", list.display(), synth::shard::sha256_file(list)?),
+            None => format!("{:?}", args.dataset),
+        },
         config: format!("{cfg:?}"),
         program_sha256: synth::shard::sha256_file(&program)?,
     })

@@ -50,7 +50,7 @@ fn bad_query_lists_are_named() {
     let e = bad("q-params", "a.png PINHOLE 128 96 100 110 64\n");
     assert!(e.contains("takes 4 parameters, found 3"), "{e}");
     let e = bad("q-nan", "a.png PINHOLE 128 96 NaN 110 64 48\n");
-    assert!(e.contains("`NaN` is not a finite number"), "{e}");
+    assert!(e.contains("line 1") && e.contains("non-finite"), "{e}");
     let e = bad("q-size", "a.png PINHOLE 0 96 100 110 64 48\n");
     assert!(e.contains("0x96 is outside"), "{e}");
     let e = bad("q-short", "a.png PINHOLE\n");

@@ -30,7 +30,7 @@
 //! model_aligner`, or a known distance).
 
 use std::collections::{HashMap, HashSet};
-use std::path::{Component, Path, PathBuf};
+use std::path::{Path, PathBuf};
 
 use glam::DVec3;
 
@@ -322,8 +322,7 @@ fn model_file(dir: &Path, stem: &str, format: ModelFormat) -> PathBuf {
 /// intrinsics scaled to the image file's size.
 fn frame(root: &Path, split: Split, image: &ColmapImage, model: &ColmapModel, files: &ModelFiles) -> Result<Frame, DatasetError> {
     let bad = |problem: String| DatasetError::file(&files.images, format!("image {} `{}`: {problem}", image.id, image.name));
-    let escapes = |c: Component| matches!(c, Component::ParentDir | Component::RootDir | Component::Prefix(_));
-    if Path::new(&image.name).components().any(escapes) {
+    if super::leaves_folder(&image.name) {
         return Err(bad("the name leaves the images folder".into()));
     }
     if image.t.iter().any(|v| !v.is_finite()) {
@@ -629,7 +628,7 @@ pub mod binary {
 }
 
 /// Checks a camera's parameter count and finiteness.
-fn check_params(params: &[f64], model: CameraModel) -> Result<(), String> {
+pub(crate) fn check_params(params: &[f64], model: CameraModel) -> Result<(), String> {
     if params.len() != model.param_count() {
         return Err(format!("{} takes {} parameters, found {}", model.name(), model.param_count(), params.len()));
     }

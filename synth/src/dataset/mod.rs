@@ -632,6 +632,13 @@ fn not_found(scene: &str, dir: &Path, looked_in: &[PathBuf]) -> DatasetError {
     DatasetError::NotFound { scene: scene.to_string(), looked_in: looked_in.to_vec(), message }
 }
 
+/// Whether a file name from a dataset's own lists (a relative path) reaches outside the folder
+/// it is relative to: a `..`, a root or a drive prefix.
+pub(crate) fn leaves_folder(name: &str) -> bool {
+    use std::path::Component;
+    Path::new(name).components().any(|c| matches!(c, Component::ParentDir | Component::RootDir | Component::Prefix(_)))
+}
+
 /// Size of an image file from its header, checked against [`MAX_IMAGE_SIDE`].
 pub(crate) fn image_size(path: &Path) -> Result<(u32, u32), DatasetError> {
     let reader = image::ImageReader::open(path)

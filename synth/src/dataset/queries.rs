@@ -13,7 +13,7 @@
 //! of the files on disk.
 
 use std::collections::HashSet;
-use std::path::{Component, Path};
+use std::path::Path;
 
 use glam::DMat4;
 
@@ -58,8 +58,7 @@ fn query_line(root: &Path, line: &str) -> Result<Frame, String> {
         return Err(format!("expected `NAME MODEL WIDTH HEIGHT PARAMS[]`, found {} fields", t.len()));
     }
     let name = t[0];
-    let escapes = |c: Component| matches!(c, Component::ParentDir | Component::RootDir | Component::Prefix(_));
-    if Path::new(name).components().any(escapes) {
+    if super::leaves_folder(name) {
         return Err(format!("image name `{name}` leaves the list's folder"));
     }
     let model = CameraModel::from_name(t[1]).ok_or_else(|| format!("unknown camera model `{}`", t[1]))?;
@@ -69,11 +68,9 @@ fn query_line(root: &Path, line: &str) -> Result<Frame, String> {
     };
     let params: Vec<f64> = t[LEADING_FIELDS..]
         .iter()
-        .map(|v| v.parse::<f64>().ok().filter(|x| x.is_finite()).ok_or_else(|| format!("camera parameter `{v}` is not a finite number")))
+        .map(|v| v.parse::<f64>().map_err(|_| format!("camera parameter `{v}` is not a number")))
         .collect::<Result<_, _>>()?;
-    if params.len() != model.param_count() {
-        return Err(format!("{} takes {} parameters, found {}", model.name(), model.param_count(), params.len()));
-    }
+    super::colmap::check_params(&params, model)?;
     let (fx, fy, cx, cy) = model.pinhole(&params)?;
     let image = root.join(name);
     let image_size = super::image_size(&image).map_err(|e| e.to_string())?;
