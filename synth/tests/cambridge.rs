@@ -176,6 +176,18 @@ fn bad_lines_and_files_are_named() {
     let msg = Dataset::load(dir.path(), &LoadOptions::default()).unwrap_err().to_string();
     assert!(msg.contains("`three` is not a number"), "{msg}");
 
+    // A name that leaves the scene folder, up or from the root; `..` inside a file name is fine.
+    for (tag, name) in [("up", "seq1/../../frame00007.png"), ("root", "/tmp/frame00007.png")] {
+        let dir = TempDir::new(&format!("cambridge-escape-{tag}"));
+        fixture(dir.path(), &format!("{name} 1 2 3 1 0 0 0\n"));
+        let msg = Dataset::load(dir.path(), &LoadOptions::default()).unwrap_err().to_string();
+        assert!(msg.contains("line 10") && msg.contains("leaves the scene folder"), "{msg}");
+    }
+    let dir = TempDir::new("cambridge-dots");
+    fixture(dir.path(), "seq1/frame..00007.png 1 2 3 1 0 0 0\n");
+    let d = Dataset::load(dir.path(), &LoadOptions::default()).unwrap();
+    assert!(d.skipped.iter().any(|s| s.name == "seq1/frame..00007.png" && s.reason.contains("not in")), "{:?}", d.skipped);
+
     // No NVM: no focal lengths.
     let dir = TempDir::new("cambridge-nonvm");
     fixture(dir.path(), "");

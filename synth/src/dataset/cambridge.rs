@@ -265,7 +265,7 @@ pub fn read_pose_list(path: &Path) -> Result<Vec<PoseLine>, DatasetError> {
         for (k, t) in tokens[1..].iter().enumerate() {
             values[k] = t.parse().map_err(|_| err(format!("`{t}` is not a number")))?;
         }
-        if tokens[0].contains("..") || tokens[0].starts_with('/') {
+        if super::leaves_folder(tokens[0]) {
             return Err(err(format!("image name `{}` leaves the scene folder", tokens[0])));
         }
         out.push(PoseLine { line: i + 1, name: tokens[0].to_string(), values });
