@@ -11,6 +11,7 @@
 //! list, and the PLY. A killed run resumes from its journal (`<out stem>.progress.jsonl`,
 //! [`crate::journal`]).
 
+use std::collections::HashMap;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -120,7 +121,8 @@ pub struct Args {
 /// list, without.
 pub enum Frames {
     Scene { scene: String, dataset: Box<Dataset> },
-    Queries { list: PathBuf, frames: Vec<Frame> },
+    /// `index`: each query's position in `frames` by name.
+    Queries { list: PathBuf, frames: Vec<Frame>, index: HashMap<String, usize> },
 }
 
 impl Frames {
@@ -128,7 +130,11 @@ impl Frames {
     pub fn open(args: &Args) -> Result<Frames> {
         match (&args.dataset, &args.queries) {
             (Some(d), None) => Ok(Frames::Scene { scene: d.scene.clone(), dataset: Box::new(d.open()?) }),
-            (None, Some(list)) => Ok(Frames::Queries { list: list.clone(), frames: synth::dataset::queries::read_queries(list)? }),
+            (None, Some(list)) => {
+                let frames = synth::dataset::queries::read_queries(list)?;
+                let index = frames.iter().enumerate().map(|(i, f)| (f.name.clone(), i)).collect();
+                Ok(Frames::Queries { list: list.clone(), frames, index })
+            }
             _ => bail!("give --scene (the scene's frames, with their ground truth) or --queries LIST (photos without)"),
         }
     }
@@ -137,7 +143,7 @@ impl Frames {
     pub fn get(&self, name: &str) -> Option<&Frame> {
         match self {
             Frames::Scene { dataset, .. } => dataset.frame(name),
-            Frames::Queries { frames, .. } => frames.iter().find(|f| f.name == name),
+            Frames::Queries { frames, index, .. } => index.get(name).map(|&i| &frames[i]),
         }
     }
 
@@ -254,6 +260,9 @@ fn initial_poses(args: &Args, frames: &Frames) -> Result<PosesFile> {
     if let Some(n) = args.limit {
         poses.poses.truncate(n);
     }
+    if let Frames::Queries { list, .. } = frames {
+        drop_ground_truth(&mut poses, list);
+    }
     for p in &mut poses.poses {
         if p.gt_c2w.is_none() {
             p.gt_c2w = frames.ground_truth(&p.name);
@@ -261,6 +270,19 @@ fn initial_poses(args: &Args, frames: &Frames) -> Result<PosesFile> {
     }
     poses.fill_errors();
     Ok(poses)
+}
+
+/// A query has no ground truth: whatever `--init` carries (say, `trainer eval`'s poses of the
+/// same images) is dropped, with a line saying so, rather than reported as the refined
+/// poses' errors.
+fn drop_ground_truth(poses: &mut PosesFile, list: &Path) {
+    let carried = poses.poses.iter().filter(|p| p.gt_c2w.is_some() || p.t_err_cm.is_some() || p.r_err_deg.is_some()).count();
+    if carried > 0 {
+        eprintln!("--queries {}: dropping the ground truth that {carried} entries of --init carry (queries have none)", list.display());
+    }
+    for p in &mut poses.poses {
+        (p.gt_c2w, p.t_err_cm, p.r_err_deg) = (None, None, None);
+    }
 }
 
 /// `--perturb-from-gt CM DEG`: every frame of `--split` at its ground truth moved by exactly

@@ -27,11 +27,16 @@ const FILE_H: u32 = 48;
 const IMAGES: u32 = 10;
 
 /// World-to-camera pose of image i: image 3 is 90 degrees about z, (w, x, y, z) = (cos 45, 0, 0,
-/// sin 45), t (1, 2, 3); the others turn a = 0.1 i about z, t (0, 0, i).
+/// sin 45), t (1, 2, 3); image 5 is 90 degrees about x and image 7 about y, t (0, 0, i); the
+/// others turn a = 0.1 i about z, t (0, 0, i).
 fn w2c(i: u32) -> ([f64; 4], [f64; 3]) {
+    let h = std::f64::consts::FRAC_1_SQRT_2;
     if i == 3 {
-        let h = std::f64::consts::FRAC_1_SQRT_2;
         ([h, 0.0, 0.0, h], [1.0, 2.0, 3.0])
+    } else if i == 5 {
+        ([h, h, 0.0, 0.0], [0.0, 0.0, 5.0])
+    } else if i == 7 {
+        ([h, 0.0, h, 0.0], [0.0, 0.0, 7.0])
     } else {
         let a = 0.1 * i as f64;
         ([(a / 2.0).cos(), 0.0, 0.0, (a / 2.0).sin()], [0.0, 0.0, i as f64])
@@ -43,6 +48,16 @@ fn expected_c2w(i: u32) -> DMat4 {
     if i == 3 {
         // Rz(-90) = [[0, 1, 0], [-1, 0, 0], [0, 0, 1]]; centre = -Rz(-90) (1, 2, 3) = (-2, 1, -3).
         return mat4_from_rows(&[[0.0, 1.0, 0.0, -2.0], [-1.0, 0.0, 0.0, 1.0], [0.0, 0.0, 1.0, -3.0], [0.0, 0.0, 0.0, 1.0]]);
+    }
+    if i == 5 {
+        // Rx(90) maps y to z and z to -y; its transpose, Rx(-90) = [[1, 0, 0], [0, 0, 1],
+        // [0, -1, 0]], takes t = (0, 0, 5) to (0, 5, 0): the centre is (0, -5, 0).
+        return mat4_from_rows(&[[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, -5.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]]);
+    }
+    if i == 7 {
+        // Ry(90) maps z to x and x to -z; Ry(-90) = [[0, 0, -1], [0, 1, 0], [1, 0, 0]] takes
+        // t = (0, 0, 7) to (-7, 0, 0): the centre is (7, 0, 0).
+        return mat4_from_rows(&[[0.0, 0.0, -1.0, 7.0], [0.0, 1.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]]);
     }
     let a = 0.1 * i as f64;
     // Rz(-a) t with t = (0, 0, i) is (0, 0, i): the centre is (0, 0, -i).
@@ -295,6 +310,11 @@ fn procedural_scene_round_trips_through_the_colmap_loader() {
     make_scene(dir.path(), &config).unwrap();
     assert!(!dir.path().join("seq-01").exists() && !dir.path().join("TrainSplit.txt").exists());
     assert_eq!(load(dir.path()).layout, Layout::Colmap);
+    // A binary copy of an earlier model would be read first: a rerun removes it.
+    std::fs::write(dir.path().join("sparse/0/images.bin"), [0u8; 8]).unwrap();
+    make_scene(dir.path(), &config).unwrap();
+    assert!(!dir.path().join("sparse/0/images.bin").exists());
+    assert_eq!(load(dir.path()).train.len(), 8);
 }
 
 /// A fresh text-model fixture, changed by `edit(model folder)`; returns the load error.
@@ -344,6 +364,14 @@ fn bad_models_are_named() {
     assert!(e.contains("cameras.txt"), "{e}");
     let e = broken("colmap-testlist", |m| std::fs::write(m.parent().unwrap().parent().unwrap().join("test_images.txt"), "img04.png\nimg99.png\n").unwrap());
     assert!(e.contains("test_images.txt: line 2") && e.contains("img99.png"), "{e}");
+    let e = broken("colmap-one-line", |m| std::fs::write(m.join("images.txt"), "1 1 0 0 0 0 0 0 1 img00.png\n2 1 0 0 0 0 0 1 1 img02.png\n").unwrap());
+    assert!(e.contains("images.txt: line 2") && e.contains("two lines per image"), "{e}");
+    let e = broken("colmap-twice", |m| std::fs::write(m.join("images.txt"), "1 1 0 0 0 0 0 0 1 img00.png\n\n2 1 0 0 0 0 0 1 1 img00.png\n\n").unwrap());
+    assert!(e.contains("images.txt") && e.contains("`img00.png` is listed twice"), "{e}");
+    let e = broken("colmap-twice-id", |m| std::fs::write(m.join("images.txt"), "1 1 0 0 0 0 0 0 1 img00.png\n\n1 1 0 0 0 0 0 1 1 img02.png\n\n").unwrap());
+    assert!(e.contains("images.txt") && e.contains("image id 1 is listed twice"), "{e}");
+    let e = broken("colmap-rotated", |m| std::fs::write(m.parent().unwrap().parent().unwrap().join("images/img04.png"), solid_png(FILE_H, FILE_W, [0, 0, 0])).unwrap());
+    assert!(e.contains("img04.png") && e.contains("another aspect ratio"), "{e}");
     let e = broken("colmap-alltest", |m| std::fs::write(m.join("images.txt"), "1 1 0 0 0 0 0 0 1 img00.png\n\n").unwrap());
     assert!(e.contains("images.txt") && e.contains("no training image"), "{e}");
 

@@ -61,6 +61,8 @@ fn bad_query_lists_are_named() {
     assert!(e.contains("leaves the list's folder"), "{e}");
     let e = bad("q-twice", "a.png PINHOLE 128 96 100 110 64 48\na.png PINHOLE 128 96 100 110 64 48\n");
     assert!(e.contains("line 2") && e.contains("listed twice"), "{e}");
+    let e = bad("q-aspect", "a.png PINHOLE 96 128 100 110 48 64\n");
+    assert!(e.contains("line 1") && e.contains("a.png") && e.contains("another aspect ratio"), "{e}");
     let e = bad("q-empty", "# nothing\n");
     assert!(e.contains("lists no query image"), "{e}");
     let dir = TempDir::new("q-nofile");

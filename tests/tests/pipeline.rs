@@ -201,7 +201,8 @@ fn pipeline_end_to_end_on_a_tiny_procedural_scene() {
 
 /// The test frames `trainer eval` scored, given instead as query photos without ground truth
 /// (a list with their cameras): `trainer localize` finds the same poses and `refine --queries`
-/// refines them to the same poses, and neither writes ground truth or errors.
+/// refines them to the same poses, and neither writes ground truth or errors. (refine starts
+/// from eval's poses.json, equal to localize's, whose ground truth it must drop.)
 fn queries_localize_and_refine_as_the_scenes_own_frames(run: &Path) {
     let net = read_poses(&run.join("grloc/poses.json")).unwrap();
     let refined = read_poses(&run.join("grloc/refined.json")).unwrap();
@@ -231,17 +232,18 @@ fn queries_localize_and_refine_as_the_scenes_own_frames(run: &Path) {
         assert!(x.gt_c2w.is_none() && x.t_err_cm.is_none(), "{}: a query has no ground truth", x.name);
     }
     let refine = Command::new(bin.join("refine"))
-        .arg("--init").arg(out.join("poses.json"))
+        .arg("--init").arg(run.join("grloc/poses.json"))
         .arg("--splat").arg(run.join("fit/scene.ply"))
         .arg("--queries").arg(&list)
         .arg("--out").arg(out.join("refined.json"))
         .output().unwrap();
-    let log = String::from_utf8_lossy(&refine.stdout);
-    assert!(refine.status.success(), "{}", String::from_utf8_lossy(&refine.stderr));
-    assert!(log.contains("no ground truth"), "{log}");
+    let (log, err) = (String::from_utf8_lossy(&refine.stdout), String::from_utf8_lossy(&refine.stderr));
+    assert!(refine.status.success(), "{err}");
+    assert!(log.contains("no ground truth") && err.contains("dropping the ground truth"), "{log}{err}");
     let again = read_poses(&out.join("refined.json")).unwrap();
+    assert_eq!(again.poses.len(), refined.poses.len());
     for (x, y) in again.poses.iter().zip(&refined.poses) {
-        assert!(x.c2w.abs_diff_eq(y.c2w, 1e-12) && x.gt_c2w.is_none(), "{}: refine --queries {:?} against --scene {:?}", x.name, x.c2w, y.c2w);
+        assert!(x.c2w.abs_diff_eq(y.c2w, 1e-12) && x.gt_c2w.is_none() && x.t_err_cm.is_none(), "{}: refine --queries {:?} against --scene {:?}", x.name, x.c2w, y.c2w);
     }
     std::fs::remove_file(&list).unwrap();
 }

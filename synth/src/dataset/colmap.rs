@@ -7,7 +7,8 @@
 //! sparse/0/images.{bin,txt}         `IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME`, then a line of
 //!                                   2D points: a w-first quaternion and translation of the
 //!                                   world-to-camera transform, x_cam = R(q) x_world + t
-//! sparse/0/points3D.{bin,txt}       optional: `POINT3D_ID X Y Z R G B ERROR TRACK[]`, seeds the fit
+//! sparse/0/points3D.{bin,txt}       `POINT3D_ID X Y Z R G B ERROR TRACK[]`: the loader reads a
+//!                                   model without it, but `synth init` needs it (no depth here)
 //! test_images.txt                   optional: the test split, one image NAME per line
 //! ```
 //!
@@ -160,6 +161,7 @@ impl CameraModel {
     /// `(fx, fy, cx, cy)` from the parameters, or why the camera is not a pinhole. Radial and
     /// OpenCV models pass when every distortion parameter is zero (what the undistorter leaves).
     pub fn pinhole(self, p: &[f64]) -> Result<(f64, f64, f64, f64), String> {
+        check_params(p, self)?;
         let undistorted = |k: &[f64]| k.iter().all(|&v| v == 0.0);
         let (focal, distortion) = match self {
             CameraModel::SimplePinhole => ((p[0], p[0], p[1], p[2]), &p[3..]),
@@ -248,6 +250,7 @@ pub fn load(root: &Path, options: &LoadOptions) -> Result<Dataset, DatasetError>
         DatasetError::file(root, format!("holds no COLMAP model (images.bin or images.txt in {})", MODEL_DIRS.join(" or ")))
     })?;
     let model = read_model(&dir, format)?;
+    check_unique_images(&model, &model_file(&dir, "images", format))?;
     let files = ModelFiles { images: model_file(&dir, "images", format), cameras: model_file(&dir, "cameras", format) };
     let test_names = test_split(root, &model, &files.images)?;
     let mut sorted: Vec<&ColmapImage> = model.images.iter().collect();
@@ -277,6 +280,22 @@ pub fn load(root: &Path, options: &LoadOptions) -> Result<Dataset, DatasetError>
         procedural: None,
         skipped: Vec::new(),
     })
+}
+
+/// Refuses a model that lists an image id or name twice (a duplicate frame would shift the
+/// every-8th split and be scored twice).
+fn check_unique_images(model: &ColmapModel, images_path: &Path) -> Result<(), DatasetError> {
+    let mut ids = HashSet::new();
+    let mut names = HashSet::new();
+    for image in &model.images {
+        if !ids.insert(image.id) {
+            return Err(DatasetError::file(images_path, format!("image id {} is listed twice", image.id)));
+        }
+        if !names.insert(image.name.as_str()) {
+            return Err(DatasetError::file(images_path, format!("image `{}` is listed twice", image.name)));
+        }
+    }
+    Ok(())
 }
 
 /// The names of the test images: [`TEST_LIST_FILE`]'s (each checked to be in the model), or
@@ -339,13 +358,32 @@ fn frame(root: &Path, split: Split, image: &ColmapImage, model: &ColmapModel, fi
     })?;
     let path = root.join(IMAGES_DIR).join(&image.name);
     let image_size = super::image_size(&path)?;
-    let camera = intrinsics.resized(image_size.0, image_size.1).camera(c2w);
+    let intrinsics = scaled_to_file(intrinsics, image_size).map_err(|e| DatasetError::image(&path, e))?;
+    let camera = intrinsics.camera(c2w);
     camera.validate().map_err(bad)?;
     let sequence = match image.name.rsplit_once('/') {
         Some((folder, _)) => folder.to_string(),
         None => IMAGES_DIR.to_string(),
     };
     Ok(Frame { name: image.name.clone(), sequence, split, image: path, image_size, camera, depth: None })
+}
+
+/// Largest difference, in pixels of the file, between the file's width and the camera's width
+/// scaled by the file's height: downsampling rounds each side to a whole pixel.
+pub const ASPECT_TOLERANCE_PX: f64 = 1.0;
+
+/// `intrinsics` scaled to an image file of `size`, which must have the camera's aspect ratio
+/// (a rotated or cropped file would get a stretched camera).
+pub(crate) fn scaled_to_file(intrinsics: Intrinsics, size: (u32, u32)) -> Result<Intrinsics, String> {
+    let (w, h) = (size.0 as f64, size.1 as f64);
+    let width_at_file_height = intrinsics.width as f64 * h / intrinsics.height as f64;
+    if (width_at_file_height - w).abs() > ASPECT_TOLERANCE_PX {
+        return Err(format!(
+            "is {}x{}, not the {}x{} of its camera scaled (another aspect ratio: rotated or cropped?)",
+            size.0, size.1, intrinsics.width, intrinsics.height
+        ));
+    }
+    Ok(intrinsics.resized(size.0, size.1))
 }
 
 /// A camera's pinhole intrinsics at its own size.
@@ -429,9 +467,27 @@ pub mod text {
                 name: t[9].to_string(),
             };
             out.push(image);
-            lines.next(); // the image's 2D points
+            if let Some((m, points)) = lines.next() {
+                check_points2d_line(path, m, points)?;
+            }
         }
         Ok(out)
+    }
+
+    /// An image's second line: `X Y POINT3D_ID` triples of numbers, or nothing. Anything else
+    /// (say, the next image's line, where a file has one line per image) would be skipped and
+    /// its image lost, so it is refused.
+    fn check_points2d_line(path: &Path, n: usize, line: &str) -> Result<(), DatasetError> {
+        let t: Vec<&str> = line.split_whitespace().collect();
+        if !t.len().is_multiple_of(3) || t.iter().any(|v| v.parse::<f64>().is_err()) {
+            return Err(DatasetError::line(
+                path,
+                n,
+                "expected the image's 2D points (`X Y POINT3D_ID` triples, or an empty line): images.txt holds two \
+                 lines per image",
+            ));
+        }
+        Ok(())
     }
 
     /// `points3D.txt`: `POINT3D_ID X Y Z R G B ERROR TRACK[]` per line.

@@ -70,11 +70,12 @@ fn query_line(root: &Path, line: &str) -> Result<Frame, String> {
         .iter()
         .map(|v| v.parse::<f64>().map_err(|_| format!("camera parameter `{v}` is not a number")))
         .collect::<Result<_, _>>()?;
-    super::colmap::check_params(&params, model)?;
     let (fx, fy, cx, cy) = model.pinhole(&params)?;
     let image = root.join(name);
     let image_size = super::image_size(&image).map_err(|e| e.to_string())?;
-    let camera = Intrinsics { fx, fy, cx, cy, width, height }.resized(image_size.0, image_size.1).camera(DMat4::IDENTITY);
+    let intrinsics = super::colmap::scaled_to_file(Intrinsics { fx, fy, cx, cy, width, height }, image_size)
+        .map_err(|e| format!("{}: {e}", image.display()))?;
+    let camera = intrinsics.camera(DMat4::IDENTITY);
     camera.validate()?;
     let sequence = name.rsplit_once('/').map_or(ROOT_SEQUENCE, |(folder, _)| folder).to_string();
     Ok(Frame { name: name.to_string(), sequence, split: Split::Test, image, image_size, camera, depth: None })

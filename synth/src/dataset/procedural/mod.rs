@@ -457,15 +457,14 @@ fn remove_stale(out: &Path, layout: OutputLayout, written: &HashSet<String>) -> 
     let cambridge = [super::cambridge::TRAIN_FILE, super::cambridge::TEST_FILE, super::cambridge::NVM_FILE];
     let seven = [seven_scenes::TRAIN_SPLIT_FILE, seven_scenes::TEST_SPLIT_FILE];
     let model = super::colmap::MODEL_DIRS[0];
-    let colmap: Vec<String> = ["cameras.txt", "images.txt", "points3D.txt"]
-        .iter()
-        .map(|f| format!("{model}/{f}"))
-        .chain([super::colmap::TEST_LIST_FILE.to_string()])
-        .collect();
+    let model_files = |ext: &str| ["cameras", "images", "points3D"].map(|f| format!("{model}/{f}.{ext}"));
+    // A binary copy of an earlier model (`colmap model_converter`) would be read before the
+    // text model written now, so it goes too.
+    let colmap_text: Vec<String> = model_files("txt").into_iter().chain([super::colmap::TEST_LIST_FILE.to_string()]).collect();
     let stale: Vec<String> = match layout {
-        OutputLayout::SevenScenes => cambridge.iter().map(|f| f.to_string()).chain(colmap).collect(),
-        OutputLayout::Cambridge => seven.iter().map(|f| f.to_string()).chain(colmap).collect(),
-        OutputLayout::Colmap => cambridge.iter().chain(&seven).map(|f| f.to_string()).collect(),
+        OutputLayout::SevenScenes => cambridge.iter().map(|f| f.to_string()).chain(colmap_text).chain(model_files("bin")).collect(),
+        OutputLayout::Cambridge => seven.iter().map(|f| f.to_string()).chain(colmap_text).chain(model_files("bin")).collect(),
+        OutputLayout::Colmap => cambridge.iter().chain(&seven).map(|f| f.to_string()).chain(model_files("bin")).collect(),
     };
     for name in stale {
         let p = out.join(name);
