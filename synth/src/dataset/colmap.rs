@@ -250,8 +250,8 @@ pub fn load(root: &Path, options: &LoadOptions) -> Result<Dataset, DatasetError>
         DatasetError::file(root, format!("holds no COLMAP model (images.bin or images.txt in {})", MODEL_DIRS.join(" or ")))
     })?;
     let model = read_model(&dir, format)?;
-    check_unique_images(&model, &model_file(&dir, "images", format))?;
     let files = ModelFiles { images: model_file(&dir, "images", format), cameras: model_file(&dir, "cameras", format) };
+    check_unique_images(&model, &files.images)?;
     let test_names = test_split(root, &model, &files.images)?;
     let mut sorted: Vec<&ColmapImage> = model.images.iter().collect();
     sorted.sort_by(|a, b| a.name.cmp(&b.name));
@@ -387,7 +387,7 @@ pub(crate) fn scaled_to_file(intrinsics: Intrinsics, size: (u32, u32)) -> Result
 }
 
 /// A camera's pinhole intrinsics at its own size.
-fn pinhole_intrinsics(camera: &ColmapCamera) -> Result<Intrinsics, String> {
+pub(crate) fn pinhole_intrinsics(camera: &ColmapCamera) -> Result<Intrinsics, String> {
     let (fx, fy, cx, cy) = camera.model.pinhole(&camera.params)?;
     let side = |v: u64| u32::try_from(v).ok().filter(|&s| s > 0 && s <= splat::camera::MAX_IMAGE_SIDE);
     let (Some(width), Some(height)) = (side(camera.width), side(camera.height)) else {
@@ -421,16 +421,10 @@ pub mod text {
         let text = read_text(path)?;
         let mut out = HashMap::new();
         for (n, line) in content_lines(&text).filter(|(_, l)| !l.is_empty()) {
-            let mut t = line.split_whitespace();
-            let id: u32 = number(path, n, "camera id", t.next())?;
-            let model_name = t.next().unwrap_or_default();
-            let model = CameraModel::from_name(model_name)
-                .ok_or_else(|| DatasetError::line(path, n, format!("unknown camera model `{model_name}`")))?;
-            let width = number(path, n, "width", t.next())?;
-            let height = number(path, n, "height", t.next())?;
-            let params: Vec<f64> = t.map(|v| number(path, n, "camera parameter", Some(v))).collect::<Result<_, _>>()?;
-            check_params(&params, model).map_err(|e| DatasetError::line(path, n, e))?;
-            if out.insert(id, ColmapCamera { id, model, width, height, params }).is_some() {
+            let t: Vec<&str> = line.split_whitespace().collect();
+            let id: u32 = number(path, n, "camera id", t.first().copied())?;
+            let camera = parse_camera_fields(id, &t[1..]).map_err(|e| DatasetError::line(path, n, e))?;
+            if out.insert(id, camera).is_some() {
                 return Err(DatasetError::line(path, n, format!("camera {id} is listed twice")));
             }
         }
@@ -681,6 +675,20 @@ pub mod binary {
         r.finish()?;
         Ok(out)
     }
+}
+
+/// A camera from its `MODEL WIDTH HEIGHT PARAMS[]` fields, as `cameras.txt` and query lists
+/// write them: a known model, whole sizes, and its count of finite parameters.
+pub(crate) fn parse_camera_fields(id: u32, fields: &[&str]) -> Result<ColmapCamera, String> {
+    let [model, width, height, params @ ..] = fields else {
+        return Err(format!("expected `MODEL WIDTH HEIGHT PARAMS[]` after the camera's id or name, found {} fields", fields.len()));
+    };
+    let model = CameraModel::from_name(model).ok_or_else(|| format!("unknown camera model `{model}`"))?;
+    let size = |v: &str| v.parse::<u64>().map_err(|_| format!("camera size `{v}` is not a whole number"));
+    let params: Vec<f64> =
+        params.iter().map(|v| v.parse::<f64>().map_err(|_| format!("camera parameter `{v}` is not a number"))).collect::<Result<_, _>>()?;
+    check_params(&params, model)?;
+    Ok(ColmapCamera { id, model, width: size(width)?, height: size(height)?, params })
 }
 
 /// Checks a camera's parameter count and finiteness.

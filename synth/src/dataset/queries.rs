@@ -9,17 +9,17 @@
 //! ```
 //!
 //! Names are paths relative to the list's folder. Cameras must be pinhole, as in a COLMAP
-//! model ([`super::colmap::CameraModel::pinhole`]), and their intrinsics are scaled to the size
-//! of the files on disk.
+//! model ([`colmap::CameraModel::pinhole`]), and their intrinsics are scaled to the size of the
+//! files on disk.
 
 use std::collections::HashSet;
 use std::path::Path;
 
 use glam::DMat4;
 
-use super::colmap::CameraModel;
+use super::colmap;
 use super::error::read_text;
-use super::{DatasetError, Frame, Intrinsics, Split};
+use super::{DatasetError, Frame, Split};
 
 /// Fields before a camera's parameters: name, model, width, height.
 const LEADING_FIELDS: usize = 4;
@@ -61,20 +61,10 @@ fn query_line(root: &Path, line: &str) -> Result<Frame, String> {
     if super::leaves_folder(name) {
         return Err(format!("image name `{name}` leaves the list's folder"));
     }
-    let model = CameraModel::from_name(t[1]).ok_or_else(|| format!("unknown camera model `{}`", t[1]))?;
-    let side = |s: &str| s.parse::<u32>().ok().filter(|&v| v > 0 && v <= splat::camera::MAX_IMAGE_SIDE);
-    let (Some(width), Some(height)) = (side(t[2]), side(t[3])) else {
-        return Err(format!("camera size {}x{} is outside 1..={}", t[2], t[3], splat::camera::MAX_IMAGE_SIDE));
-    };
-    let params: Vec<f64> = t[LEADING_FIELDS..]
-        .iter()
-        .map(|v| v.parse::<f64>().map_err(|_| format!("camera parameter `{v}` is not a number")))
-        .collect::<Result<_, _>>()?;
-    let (fx, fy, cx, cy) = model.pinhole(&params)?;
+    let intrinsics = colmap::pinhole_intrinsics(&colmap::parse_camera_fields(0, &t[1..])?)?;
     let image = root.join(name);
     let image_size = super::image_size(&image).map_err(|e| e.to_string())?;
-    let intrinsics = super::colmap::scaled_to_file(Intrinsics { fx, fy, cx, cy, width, height }, image_size)
-        .map_err(|e| format!("{}: {e}", image.display()))?;
+    let intrinsics = colmap::scaled_to_file(intrinsics, image_size).map_err(|e| format!("{}: {e}", image.display()))?;
     let camera = intrinsics.camera(DMat4::IDENTITY);
     camera.validate()?;
     let sequence = name.rsplit_once('/').map_or(ROOT_SEQUENCE, |(folder, _)| folder).to_string();
