@@ -79,7 +79,7 @@ pub fn find_model(root: &Path) -> Option<(PathBuf, ModelFormat)> {
     MODEL_DIRS.iter().map(|d| root.join(d)).find_map(|dir| {
         [ModelFormat::Binary, ModelFormat::Text]
             .into_iter()
-            .find(|f| dir.join(format!("images.{}", f.extension())).is_file())
+            .find(|&f| model_file(&dir, "images", f).is_file())
             .map(|f| (dir, f))
     })
 }

@@ -88,7 +88,6 @@ pub enum OutputLayout {
     Colmap,
 }
 
-
 /// Everything `make_scene` needs.
 #[derive(Clone, Debug, PartialEq)]
 pub struct MakeSceneConfig {
@@ -454,19 +453,21 @@ fn prepare_out(out: &Path) -> Result<()> {
 /// `seq*` folders and in `images/seq*` (then the folders if empty), and the other layouts'
 /// index files.
 fn remove_stale(out: &Path, layout: OutputLayout, written: &HashSet<String>) -> Result<()> {
-    let cambridge = [super::cambridge::TRAIN_FILE, super::cambridge::TEST_FILE, super::cambridge::NVM_FILE];
-    let seven = [seven_scenes::TRAIN_SPLIT_FILE, seven_scenes::TEST_SPLIT_FILE];
     let model = super::colmap::MODEL_DIRS[0];
     let model_files = |ext: &str| ["cameras", "images", "points3D"].map(|f| format!("{model}/{f}.{ext}"));
-    // A binary copy of an earlier model (`colmap model_converter`) would be read before the
-    // text model written now, so it goes too.
-    let colmap_text: Vec<String> = model_files("txt").into_iter().chain([super::colmap::TEST_LIST_FILE.to_string()]).collect();
-    let stale: Vec<String> = match layout {
-        OutputLayout::SevenScenes => cambridge.iter().map(|f| f.to_string()).chain(colmap_text).chain(model_files("bin")).collect(),
-        OutputLayout::Cambridge => seven.iter().map(|f| f.to_string()).chain(colmap_text).chain(model_files("bin")).collect(),
-        OutputLayout::Colmap => cambridge.iter().chain(&seven).map(|f| f.to_string()).chain(model_files("bin")).collect(),
+    let index_files = |l: OutputLayout| -> Vec<String> {
+        match l {
+            OutputLayout::SevenScenes => vec![seven_scenes::TRAIN_SPLIT_FILE.into(), seven_scenes::TEST_SPLIT_FILE.into()],
+            OutputLayout::Cambridge => {
+                [super::cambridge::TRAIN_FILE, super::cambridge::TEST_FILE, super::cambridge::NVM_FILE].map(String::from).to_vec()
+            }
+            OutputLayout::Colmap => model_files("txt").into_iter().chain([super::colmap::TEST_LIST_FILE.to_string()]).collect(),
+        }
     };
-    for name in stale {
+    // The other layouts' index files, and a binary copy of a model (`colmap model_converter`),
+    // which would be read before the text model written now.
+    let others = [OutputLayout::SevenScenes, OutputLayout::Cambridge, OutputLayout::Colmap].into_iter().filter(|&l| l != layout);
+    for name in others.flat_map(index_files).chain(model_files("bin")) {
         let p = out.join(name);
         if p.is_file() {
             std::fs::remove_file(&p).with_context(|| format!("removing stale {}", p.display()))?;

@@ -224,9 +224,9 @@ pub fn write_colmap(root: &Path, frames: &[ColmapFrame], points: &[ScenePoint]) 
                 intrinsics.len()
             }
         };
-        let r_w2c = DMat3::from_mat4(f.camera.c2w).transpose();
-        let t = -(r_w2c * f.camera.c2w.w_axis.truncate());
-        let q = pose::mat3_to_quat_wxyz(r_w2c);
+        let w2c = f.camera.w2c();
+        let t = w2c.w_axis.truncate();
+        let q = pose::mat3_to_quat_wxyz(DMat3::from_mat4(w2c));
         images.push_str(&format!(
             "{} {:e} {:e} {:e} {:e} {:e} {:e} {:e} {camera_id} {}\n\n",
             i + 1,
